@@ -27,9 +27,13 @@
     ``K`` bins from those times (default 2: this is a 2-core machine; ``0``
     skips it), and per repeat, interleaved: ``sequential_ms`` (ms per frame,
     OpenCV 1 thread), ``sequential_threaded_ms`` (OpenCV default threads),
-    ``pipelined_ms`` (steady-state wall time per frame, one thread per bin,
-    OpenCV 1 thread), ``throughput_fps``, ``speedup`` (sequential /
-    pipelined), ``speedup_vs_threaded``, ``ideal_speedup`` (sum of the bins /
+    ``pipelined_ms`` (steady-state wall time per frame, one process per bin --
+    ``backend`` -- OpenCV 1 thread), ``pipelined_threads_ms`` and
+    ``speedup_threads`` (one thread per bin), ``throughput_fps``, ``speedup``
+    (sequential / pipelined, median of the per-repeat ratios, listed in
+    ``speedup_per_repeat``), ``speedup_vs_threaded``, ``frame_parallel_ms`` and
+    ``speedup_frame_parallel`` (K processes on alternate whole frames: the
+    machine's ceiling for K bins), ``ideal_speedup`` (sum of the bins /
     largest bin), ``pipelined_latency_ms``, ``bins`` (stages, ms),
     ``results_identical``, ``cores`` and ``histogram`` (Fig. 28: per-frame ms
     sequential, output intervals pipelined). The pipelined part needs the real
@@ -376,8 +380,15 @@ def _print_pipeline(out) -> None:
     print(f"  sequential (cv2 1 thread)    {out['sequential_ms']:8.2f} ms/frame")
     print(f"  sequential (cv2 {out['threads_default']} threads)   {out['sequential_threaded_ms']:8.2f} ms/frame")
     print(f"  pipelined  ({k} bins, steady) {out['pipelined_ms']:8.2f} ms/frame = "
-          f"{out['throughput_fps']:.1f} frames/s, latency {out['pipelined_latency_ms']:.2f} ms")
-    print(f"  speedup {out['speedup']:.2f} vs sequential, {out['speedup_vs_threaded']:.2f} vs threaded "
+          f"{out['throughput_fps']:.1f} frames/s, latency {out['pipelined_latency_ms']:.2f} ms "
+          f"(one {out['backend']} per bin)")
+    if "pipelined_threads_ms" in out:
+        print(f"  pipelined  (one thread per bin) {out['pipelined_threads_ms']:6.2f} ms/frame: speedup "
+              f"{out['speedup_threads']:.2f} (the interpreter lock serialises the Python parts)")
+    if "frame_parallel_ms" in out:
+        print(f"  ceiling: {k} processes on alternate whole frames {out['frame_parallel_ms']:6.2f} ms/frame: "
+              f"speedup {out['speedup_frame_parallel']:.2f} (what {k} cores give on this workload)")
+    print(f"  speedup (median of {len(out['speedup_per_repeat'])} repeats) {out['speedup']:.2f} vs sequential, {out['speedup_vs_threaded']:.2f} vs threaded "
           f"sequential (ideal {out['ideal_speedup']:.2f} from the bins); results identical: "
           f"{out['results_identical']}")
     print("  source: 35.01 -> 13.28 ms with 4 bins (62 % cut; '56 %' is the 4T -> 1.75T schema, SPEC 2.11)")
@@ -388,20 +399,33 @@ def _run_pipeline_bench(frames, args) -> dict:
 
     Per repeat, interleaved (the machine may be shared): one sequential pass with
     OpenCV limited to one thread, one with OpenCV's default threading, one
-    pipelined pass (``cv2.setNumThreads(1)``, one Python thread per bin). The bins
-    are packed from the stage means of the single-thread sequential passes.
+    pipelined pass with a process per bin (:class:`~needleloc.pipeline.ProcessPipeline`,
+    where ``fork`` exists) and one with a thread per bin
+    (:class:`~needleloc.pipeline.Pipeline`), all with ``cv2.setNumThreads(1)``
+    in the pipelines. The bins are packed from the stage means of the first
+    single-thread sequential pass. The speed-ups are medians over the repeats of
+    the ratios within each repeat (robust against a noisy neighbour).
     """
     import os
 
     import cv2
 
+    from needleloc import _procpipe
     from needleloc.locate import localizer_stages
-    from needleloc.pipeline import Pipeline, pack_bins, run_sequential, summarize
+    from needleloc.pipeline import (Pipeline, ProcessPipeline, frame_parallel_ms, pack_bins,
+                                    run_sequential, summarize)
 
     stages = localizer_stages(args.pixel_mm)
     names = [st.name for st in stages]
     imgs = [img for _, img in frames]
     threads_default = cv2.getNumThreads()
+    try:
+        _procpipe.fork_context()
+        backends = ["process", "thread"]
+    except RuntimeError:
+        backends = ["thread"]
+    if args.backend == "thread":
+        backends = ["thread"]
 
     def seq(nthreads):
         cv2.setNumThreads(nthreads)
@@ -409,10 +433,15 @@ def _run_pipeline_bench(frames, args) -> dict:
         res = list(run_sequential(imgs, stages))
         return res, summarize(res, t_begin=t0)
 
+    def one_thread():
+        cv2.setNumThreads(1)
+
     try:
         seq(1)                                              # warm-up (caches, kernels)
         seq_res, per_stage = [], {n: [] for n in names}
-        seq1, seqt, pipe, iv_pipe, lat_pipe = [], [], [], [], []
+        seq1, seqt = [], []
+        pipe = {b: [] for b in backends}
+        iv_pipe, lat_pipe, ceil = [], [], []
         identical = True
         bins = None
         for rep in range(args.repeat):
@@ -428,13 +457,22 @@ def _run_pipeline_bench(frames, args) -> dict:
                 means = [float(np.mean(per_stage[n])) if per_stage[n] else 0.0 for n in names]
                 bins = pack_bins(means, args.bins)
             cv2.setNumThreads(1)
-            with Pipeline(stages, bins, queue_size=2, worker_init=lambda: cv2.setNumThreads(1)) as p:
-                rp = list(p.map(imgs))
-            pipe.append(p.stats.steady_ms)
-            iv_pipe += p.stats.intervals_ms[len(bins):]
-            lat_pipe += p.stats.latency_ms
-            identical &= all(a.ok and b.ok and a.value.to_dict() == b.value.to_dict()
-                             for a, b in zip(r1, rp)) and len(r1) == len(rp)
+            for b in backends:
+                if b == "process":
+                    p = ProcessPipeline(stages, bins, queue_size=2, worker_init=one_thread,
+                                        result_keys=("result",))
+                else:
+                    p = Pipeline(stages, bins, queue_size=2, worker_init=one_thread)
+                with p:
+                    rp = list(p.map(imgs))
+                pipe[b].append(p.stats.steady_ms)
+                if b == backends[0]:
+                    iv_pipe += p.stats.intervals_ms[len(bins):]
+                    lat_pipe += p.stats.latency_ms
+                identical &= all(a.ok and b_.ok and a.value.to_dict() == b_.value.to_dict()
+                                 for a, b_ in zip(r1, rp)) and len(r1) == len(rp)
+            if "process" in backends:
+                ceil.append(frame_parallel_ms(imgs, stages, len(bins), worker_init=one_thread))
     finally:
         cv2.setNumThreads(threads_default)
 
@@ -447,19 +485,21 @@ def _run_pipeline_bench(frames, args) -> dict:
     bin_of = {i: b for b, idx in enumerate(bins) for i in idx}
     ps = {n: dict(stat(per_stage[n]), bin=bin_of[i]) for i, n in enumerate(names)}
     bin_ms = [float(sum(means[i] for i in idx)) for idx in bins]
-    seq_ms, seqt_ms, pipe_ms = float(np.mean(seq1)), float(np.mean(seqt)), float(np.mean(pipe))
-    return {
+    s1, st_, main = np.asarray(seq1), np.asarray(seqt), np.asarray(pipe[backends[0]])
+    out = {
         "cores": os.cpu_count(),
         "threads_default": int(threads_default),
+        "backend": backends[0],
         "pipeline_stages": ps,
         "bins": [{"stages": [names[i] for i in idx], "ms": bin_ms[b]} for b, idx in enumerate(bins)],
-        "sequential_ms": seq_ms,
-        "sequential_threaded_ms": seqt_ms,
-        "pipelined_ms": pipe_ms,
+        "sequential_ms": float(s1.mean()),
+        "sequential_threaded_ms": float(st_.mean()),
+        "pipelined_ms": float(main.mean()),
         "pipelined_latency_ms": float(np.mean(lat_pipe)),
-        "throughput_fps": 1e3 / pipe_ms,
-        "speedup": seq_ms / pipe_ms,
-        "speedup_vs_threaded": seqt_ms / pipe_ms,
+        "throughput_fps": 1e3 / float(main.mean()),
+        "speedup": float(np.median(s1 / main)),
+        "speedup_vs_threaded": float(np.median(st_ / main)),
+        "speedup_per_repeat": [float(v) for v in s1 / main],
         "ideal_speedup": float(sum(bin_ms) / max(bin_ms)),
         "results_identical": bool(identical),
         # Fig. 28: per-frame time, sequential (one frame after the other) vs pipelined
@@ -467,6 +507,15 @@ def _run_pipeline_bench(frames, args) -> dict:
         "histogram": {"sequential_ms": [float(r.latency_ms) for r in seq_res],
                       "pipelined_ms": [float(v) for v in iv_pipe]},
     }
+    if "thread" in backends and backends[0] != "thread":
+        th = np.asarray(pipe["thread"])
+        out["pipelined_threads_ms"] = float(th.mean())
+        out["speedup_threads"] = float(np.median(s1 / th))
+    if ceil:
+        c_ = np.asarray(ceil)
+        out["frame_parallel_ms"] = float(c_.mean())
+        out["speedup_frame_parallel"] = float(np.median(s1 / c_))
+    return out
 
 
 def _run_bench(frames, source, args) -> dict:
@@ -588,6 +637,9 @@ def build_parser() -> argparse.ArgumentParser:
     bp.add_argument("--bins", type=_nonnegative_int, default=2, metavar="K",
                     help="bins of the pipelined run (section 5.3; default 2 for a 2-core machine; "
                     "0: no pipelined run)")
+    bp.add_argument("--backend", choices=["process", "thread"], default="process",
+                    help="workers of the pipelined run: one process per bin (default, needs fork; the "
+                    "thread variant is timed too) or one thread per bin only")
     bp.set_defaults(func=cmd_bench)
 
     from needleloc.track import add_parser as add_track_parser

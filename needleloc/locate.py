@@ -606,8 +606,10 @@ def _st_gabor(c):
         c["pre"], c["theta0"], sigma, c["lambd"],
         valid=("margin", int(round(sigma))) if c["P"]["support"] is None else c["valid"],
         return_scale=True, method=c["P"]["gabor_method"], scratch=True)
-    c.update(u8=u8, resp=resp, u8_scale=u8_scale)
-    c["_thread_local"].update(("u8", "resp"))
+    c.update(u8=u8, u8_scale=u8_scale)
+    c["_thread_local"].add("u8")
+    if c["inter"] is not None:      # the response itself is only shown, not used further
+        c["inter"]["gabor"] = resp.copy()
     _lap(c, "gabor")
 
 
@@ -624,7 +626,6 @@ def _st_threshold(c):
     c["thr"] = thr = _thr.thresholds(c.pop("grid"))
     inter = c["inter"]
     if inter is not None:
-        inter["gabor"] = c["resp"].copy()
         inter["median"] = _thr.median7(c["u8"])
         inter["thresholds"] = thr
     _lap(c, "threshold")

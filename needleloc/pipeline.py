@@ -20,13 +20,13 @@ that run inside OpenCV (or numpy on large arrays) with the lock released
 overlap.
 
 Measured on the project's 2-core machine (``needleloc bench``, 60 frames of
-``data/sequence``, 2 bins of 7.9 and 6.4 ms, ideal speed-up 1.82): the
-pipelined steady state was about as fast as the single-thread sequential run
-(speed-up 0.98-1.08; 1.04-1.13 against OpenCV's own threading). Run in two
-threads at once, the angle search (many small ``cv2.warpAffine`` calls with
-Python between them), RANSAC, the tip stage and the score scale by only
-0.8-1.3 (the Gabor filter and the median by 1.5-1.9): about half of a frame's
-time holds the interpreter lock, which caps what threads can gain here.
+``data/sequence``, 2 bins of 7.8 and 7.1 ms, ideal speed-up 1.9): one
+*thread* per bin gives 1.16-1.30, because about half of a frame's time holds
+the interpreter lock (the angle refinement's small ``cv2.warpAffine`` calls
+with Python between them, RANSAC, the tip stage and the score); one
+*process* per bin (:class:`ProcessPipeline`) gives 1.62, the same as two
+processes working on independent whole frames (:func:`frame_parallel_ms`,
+1.61-1.65): the ceiling of this machine's two cores on this workload.
 
 Pieces
 ------
@@ -41,6 +41,11 @@ Pieces
 :class:`Pipeline`
     One worker thread per bin, bounded ``queue.Queue`` s between them, results
     in frame order, clean shutdown.
+:class:`ProcessPipeline`
+    The same with one worker process per bin (``fork``), frames handed on
+    through shared-memory rings (:mod:`needleloc._procpipe`).
+:func:`frame_parallel_ms`
+    The machine's ceiling: processes on alternate whole frames.
 :func:`localizer_stages`
     The steps of :func:`needleloc.locate.locate` as stages (``locate`` runs
     exactly these); ``needleloc bench`` packs them and compares the runs.
@@ -91,6 +96,8 @@ __all__ = [
     "validate_bins",
     "run_sequential",
     "Pipeline",
+    "ProcessPipeline",
+    "frame_parallel_ms",
     "summarize",
     "detach_thread_local",
     "TABLE3_STAGES_MS",
@@ -337,6 +344,19 @@ class _Abort:
         self.exc = exc
 
 
+def _stages_and_bins(stages, bins, queue_size):
+    """Checked ``(list of stages, bins)`` for a pipeline; ``bins`` may be a count."""
+    stages = list(stages)
+    n = len(stages)
+    if n == 0:
+        raise ValueError("a pipeline needs at least one stage")
+    if isinstance(bins, (int, np.integer)):
+        bins = pack_bins([1.0] * n, int(bins))
+    if int(queue_size) != queue_size or queue_size < 1:
+        raise ValueError("queue_size must be an integer >= 1")
+    return stages, validate_bins(bins, n)
+
+
 class Pipeline:
     """Bin-packed pipeline: one worker thread per bin, bounded queues between bins.
 
@@ -373,15 +393,7 @@ class Pipeline:
 
     def __init__(self, stages: Sequence[Stage], bins, queue_size: int = 2, *,
                  worker_init: Callable[[], None] | None = None, poll_s: float = 0.05):
-        self.stages = list(stages)
-        n = len(self.stages)
-        if n == 0:
-            raise ValueError("a pipeline needs at least one stage")
-        if isinstance(bins, (int, np.integer)):
-            bins = pack_bins([1.0] * n, int(bins))
-        self.bins = validate_bins(bins, n)
-        if int(queue_size) != queue_size or queue_size < 1:
-            raise ValueError("queue_size must be an integer >= 1")
+        self.stages, self.bins = _stages_and_bins(stages, bins, queue_size)
         self.queue_size = int(queue_size)
         self.worker_init = worker_init
         self.poll_s = float(poll_s)
@@ -520,6 +532,227 @@ class Pipeline:
     def __exit__(self, *exc):
         self.close()
         return False
+
+
+class ProcessPipeline:
+    """Bin-packed pipeline with one worker *process* per bin (no shared interpreter lock).
+
+    Same use, results and error handling as :class:`Pipeline`; the bins run in
+    processes forked from the caller, and frames move between them through
+    shared-memory rings (details and limits in :mod:`needleloc._procpipe`).
+    Use it when the stages hold the GIL for a large part of their time (the
+    localizer: about half), so that threads cannot overlap them.
+
+    Parameters
+    ----------
+    stages, bins, queue_size, worker_init, poll_s
+        As for :class:`Pipeline`. ``worker_init`` runs once in each worker
+        process (e.g. ``cv2.setNumThreads(1)``, which then applies to that
+        process only).
+    slot_mb : float
+        Capacity of one shared-memory slot (MB): the large arrays of one frame
+        context. Arrays that do not fit are pickled through the pipe instead
+        (correct, slower). The memory is reserved, not used, until touched.
+    min_shared_bytes : int
+        Arrays at least this large go through shared memory; smaller ones and
+        all other values are pickled.
+    result_keys : iterable of str or None
+        Keys of the frame context sent back to the caller (``None``: all).
+        The localizer needs only ``("result",)``; sending the intermediate
+        images back costs a copy per frame in the calling process.
+    opencv_threads : int or None
+        ``cv2.setNumThreads(opencv_threads)`` at the start of each worker
+        process, before ``worker_init`` (default 1: one bin, one core; it also
+        keeps the worker off the thread pool the parent had before the fork).
+        ``None`` leaves OpenCV alone.
+
+    Notes
+    -----
+    Stages are inherited by ``fork``, so they need not be picklable, but each
+    process works on its own copy of any state: stages must not share state
+    between frames (see :mod:`needleloc._procpipe`). Values left in a frame
+    context must be picklable. A worker process that dies (not an exception
+    in a stage, which is recorded per frame as in :class:`Pipeline`) stops the
+    run with a ``RuntimeError``.
+    """
+
+    def __init__(self, stages: Sequence[Stage], bins, queue_size: int = 2, *,
+                 worker_init: Callable[[], None] | None = None, poll_s: float = 0.05,
+                 slot_mb: float = 16.0, min_shared_bytes: int = 65536, result_keys=None,
+                 opencv_threads: int | None = 1):
+        from needleloc import _procpipe
+
+        self._pp = _procpipe
+        self._mp = _procpipe.fork_context()
+        self.stages, self.bins = _stages_and_bins(stages, bins, queue_size)
+        if not (float(slot_mb) > 0):
+            raise ValueError("slot_mb must be > 0")
+        if int(min_shared_bytes) != min_shared_bytes or min_shared_bytes < 1:
+            raise ValueError("min_shared_bytes must be an integer >= 1")
+        if opencv_threads is not None and (int(opencv_threads) != opencv_threads or opencv_threads < 0):
+            raise ValueError("opencv_threads must be None or an integer >= 0")
+        self.queue_size = int(queue_size)
+        self.worker_init = _procpipe.worker_setup(opencv_threads, worker_init)
+        self.poll_s = float(poll_s)
+        self.slot_bytes = int(float(slot_mb) * 2**20)
+        self.min_shared_bytes = int(min_shared_bytes)
+        self.result_keys = None if result_keys is None else frozenset(result_keys)
+        self.stats: RunStats | None = None
+        self._procs: list = []
+        self._threads: list[threading.Thread] = []
+        self._rings: list = []
+        self._stop = None
+        self._active = False
+        self._lock = threading.Lock()
+
+    def _feeder(self, frames, ring, stop):
+        pp = self._pp
+        it = iter(frames)
+        for i in itertools.count():
+            if stop.is_set():
+                return
+            try:
+                item = next(it)
+            except StopIteration:
+                pp.send(ring, pp._END, None, self.min_shared_bytes, stop, self.poll_s)
+                return
+            except BaseException as exc:  # noqa: BLE001 - handed to the consumer
+                pp.send(ring, pp._ABORT, pp.picklable(exc), self.min_shared_bytes, stop, self.poll_s)
+                return
+            if not pp.send(ring, pp._FRAME, _new_result(i, item), self.min_shared_bytes, stop,
+                           self.poll_s):
+                return
+
+    def map(self, frames: Iterable) -> Iterator[FrameResult]:
+        """Process ``frames`` through the bins' processes; yield the results in frame order."""
+        pp = self._pp
+        with self._lock:
+            if self._active:
+                raise RuntimeError("this ProcessPipeline is already running; one map() at a time")
+            self._active = True
+        nb = len(self.bins)
+        self._stop = stop = self._mp.Event()
+        self.stats = None
+        self._rings = rings = [pp._Ring(self._mp, self.queue_size + 1, self.slot_bytes)
+                               for _ in range(nb + 1)]
+        self._procs = []
+        for b in range(nb):
+            pr = self._mp.Process(
+                target=pp.worker_main, name=f"pipeline-bin{b}", daemon=True,
+                args=(b, [self.stages[i] for i in self.bins[b]], rings[b], rings[b + 1], stop,
+                      self.min_shared_bytes, self.poll_s, self.worker_init, self.result_keys,
+                      _run_stages, b == 0, b == nb - 1))
+            self._procs.append(pr)
+        t0 = time.perf_counter()
+        results = []
+        try:
+            with pp.opencv_quiet():       # OpenCV's worker threads must not exist at the fork
+                for pr in self._procs:    # and before any thread of ours exists
+                    pr.start()
+            th = threading.Thread(target=self._feeder, args=(frames, rings[0], stop),
+                                  name="pipeline-feeder", daemon=True)
+            self._threads = [th]
+            th.start()
+            procs = self._procs
+
+            def alive():
+                return all(p.exitcode in (None, 0) for p in procs)
+
+            while True:
+                got = pp.recv(rings[-1], stop, self.poll_s, copy=True, alive=alive)
+                if got is None:
+                    dead = [(p.name, p.exitcode) for p in procs if p.exitcode not in (None, 0)]
+                    if dead:
+                        raise RuntimeError(f"pipeline worker process died: {dead}")
+                    break
+                kind, res = got
+                pp.release(rings[-1])
+                if kind == pp._END:
+                    break
+                if kind == pp._ABORT:
+                    raise res
+                assert res.index == len(results), "pipeline out of order"
+                results.append(res)
+                yield res
+            self.stats = summarize(results, t_begin=t0, n_warmup=nb)
+        finally:
+            self.close()
+
+    def run(self, frames: Iterable) -> list[FrameResult]:
+        """``list(self.map(frames))``."""
+        return list(self.map(frames))
+
+    def close(self, timeout_s: float = 10.0) -> None:
+        """Stop the input, drop the frames in flight, join (or terminate) the worker processes."""
+        if self._stop is not None:
+            self._stop.set()
+        deadline = time.monotonic() + timeout_s
+        for th in self._threads:
+            if th is not threading.current_thread():
+                th.join(max(deadline - time.monotonic(), 0.0))
+        for pr in self._procs:
+            if pr.pid is None:
+                continue
+            pr.join(max(deadline - time.monotonic(), 0.0))
+            if pr.is_alive():
+                pr.terminate()
+                pr.join(1.0)
+        for r in self._rings:
+            for c in (r.recv_conn, r.send_conn):
+                c.close()
+        self._procs, self._threads, self._rings = [], [], []
+        with self._lock:
+            self._active = False
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+        return False
+
+
+def frame_parallel_ms(frames: Sequence, stages: Sequence[Stage], n_workers: int, *,
+                      worker_init: Callable[[], None] | None = None) -> float:
+    """Wall time per frame (ms) of ``n_workers`` processes each running all stages on its share.
+
+    Worker ``j`` runs :func:`run_sequential` on ``frames[j::n_workers]``; no data
+    moves between processes and nothing is returned. This is not a pipeline
+    (it has ``n_workers`` times the latency of one frame and needs independent
+    frames); it measures what the machine allows: the throughput of
+    ``n_workers`` cores on this workload, the ceiling that a pipeline of
+    ``n_workers`` perfectly balanced bins could reach. ``needleloc bench``
+    prints it beside the pipelined runs.
+    """
+    from needleloc._procpipe import fork_context
+
+    frames, stages = list(frames), list(stages)
+    if int(n_workers) != n_workers or n_workers < 1:
+        raise ValueError("n_workers must be an integer >= 1")
+    if not frames:
+        raise ValueError("frames is empty")
+    mp_ctx = fork_context()
+
+    def work(j):
+        if worker_init is not None:
+            worker_init()
+        for _ in run_sequential(frames[j::n_workers], stages):
+            pass
+
+    procs = [mp_ctx.Process(target=work, args=(j,), daemon=True) for j in range(int(n_workers))]
+    from needleloc._procpipe import opencv_quiet
+
+    t0 = time.perf_counter()
+    with opencv_quiet():
+        for pr in procs:
+            pr.start()
+    for pr in procs:
+        pr.join()
+    wall = (time.perf_counter() - t0) * 1e3
+    bad = [pr.exitcode for pr in procs if pr.exitcode != 0]
+    if bad:
+        raise RuntimeError(f"frame-parallel worker failed (exit codes {bad})")
+    return wall / len(frames)
 
 
 # --------------------------------------------------------------------------- statistics

@@ -430,8 +430,18 @@ def test_bench_pipeline_json(capsys):
     assert d["speedup"] == pytest.approx(d["sequential_ms"] / d["pipelined_ms"])
     assert d["speedup_vs_threaded"] == pytest.approx(d["sequential_threaded_ms"] / d["pipelined_ms"])
     assert d["throughput_fps"] == pytest.approx(1000 / d["pipelined_ms"])
+    # one process per bin by default, the threaded variant and the frame-parallel ceiling beside it
+    assert d["backend"] == "process" and d["speedup_per_repeat"] == [pytest.approx(d["speedup"])]
+    assert d["speedup_threads"] == pytest.approx(d["sequential_ms"] / d["pipelined_threads_ms"])
+    assert d["speedup_frame_parallel"] == pytest.approx(d["sequential_ms"] / d["frame_parallel_ms"])
     assert len(d["histogram"]["sequential_ms"]) == 6 and len(d["histogram"]["pipelined_ms"]) == 6 - 3
     # human form
     assert cli.main(["bench", *files[:3], "--repeat", "1", "--bins", "2", "--quiet"]) == 0
     out = capsys.readouterr().out
-    assert "pipelined" in out and "speedup" in out and "P2:" in out
+    assert "pipelined" in out and "speedup" in out and "P2:" in out and "one process per bin" in out
+    assert "ceiling" in out
+    # --backend thread: threads only
+    assert cli.main(["bench", *files[:3], "--repeat", "1", "--bins", "2", "--json", "--quiet",
+                     "--backend", "thread"]) == 0
+    d = json.loads(capsys.readouterr().out)
+    assert d["backend"] == "thread" and "pipelined_threads_ms" not in d and d["results_identical"]
