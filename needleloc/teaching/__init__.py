@@ -1,0 +1,15 @@
+"""Helpers for teaching notebooks 3-7: widget callbacks, figures and exercise checkers.
+
+``needleloc.teaching.gabor``          notebook 3 (the Gabor filter)
+``needleloc.teaching.localization``   notebook 4 (localization step by step)
+``needleloc.teaching.tracking``       notebook 5 (sequences and tracking)
+``needleloc.teaching.realtime``       notebook 6 (real time)
+``needleloc.teaching.evaluation``     notebook 7 (evaluation)
+
+:class:`Check`, :func:`check_number`, :class:`Explorer` and :func:`signature`
+are shared with phantomkit's notebooks (:mod:`phantomkit.teaching`).
+"""
+
+from phantomkit.teaching import Check, Explorer, check_number, not_answered, signature
+
+__all__ = ["Check", "Explorer", "check_number", "not_answered", "signature"]
