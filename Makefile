@@ -8,7 +8,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 OUT    ?= out
 
-.PHONY: venv demo test lab lock samples clean
+.PHONY: venv demo test test-browser lab lock samples clean
 
 venv: $(STAMP)
 
@@ -21,12 +21,16 @@ $(STAMP): environment.lock pyproject.toml
 
 ## The main job on the bundled data; results go to $(OUT)/.
 demo: $(STAMP)
-	$(BIN)/python -m phantomkit.demo --out $(OUT)
-	$(BIN)/python -m needleloc.demo --out $(OUT)
+	$(BIN)/python -m needleloc.mainjob --out $(OUT)
 
 ## The whole test suite.
 test: $(STAMP)
 	$(BIN)/python -m pytest
+
+## Browser check: a widget notebook in JupyterLab in headless Chromium, a slider moved
+## (needs Debian's chromium + chromium-driver; .ci/run installs them when missing).
+test-browser: $(STAMP)
+	$(BIN)/python tests/browser_check.py --out $(OUT)/browser
 
 ## JupyterLab on the teaching notebooks.
 lab: $(STAMP)

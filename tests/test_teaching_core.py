@@ -12,7 +12,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from phantomkit.teaching import Check, Explorer, check_number, not_answered, signature
+from phantomkit.teaching import Check, Explorer, check_number, display_bundle, not_answered, signature
 
 
 def test_check_prints_and_is_truthy():
@@ -84,3 +84,26 @@ def test_explorer_with_text_render():
     assert ex.last == "k = 1.0"
     ex.controls["k"].value = 2.5
     assert ex.last == "k = 2.5"
+    assert ex.output.outputs[0]["data"] == {"text/plain": "k = 2.5"}
+
+
+def test_explorer_output_holds_the_rendered_png():
+    import base64
+
+    from matplotlib.figure import Figure
+
+    def render(n):
+        fig = Figure(figsize=(2, 2))               # bare Figure, no pyplot
+        fig.add_subplot().plot(range(n))
+        return fig
+
+    ex = Explorer(render=render, controls={"n": w.IntSlider(value=2, min=2, max=9)})
+    (out,) = ex.output.outputs
+    png = base64.b64decode(out["data"]["image/png"])
+    assert png[:8] == b"\x89PNG\r\n\x1a\n" and out["output_type"] == "display_data"
+    s0 = ex.last_signature
+    ex.controls["n"].value = 9
+    assert ex.last_signature != s0 and ex.output.outputs[0]["data"]["image/png"] != out["data"]["image/png"]
+    df = pd.DataFrame({"a": [1, 2]})
+    assert "<table" in display_bundle(df)["data"]["text/html"]
+    assert display_bundle(Check(True, "yes"))["data"]["text/markdown"].startswith("**Correct.**")

@@ -24,14 +24,16 @@ Two shared pieces are defined here.
 
 from __future__ import annotations
 
+import base64
 import hashlib
+import io
 import math
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
 import numpy as np
 
-__all__ = ["Check", "check_number", "not_answered", "Explorer", "signature"]
+__all__ = ["Check", "check_number", "not_answered", "Explorer", "signature", "display_bundle"]
 
 
 @dataclass(frozen=True)
@@ -100,6 +102,10 @@ def signature(obj) -> str:
     """A short hash of what ``obj`` shows: a figure's pixels, an array, a DataFrame or text."""
     h = hashlib.sha1()
     if hasattr(obj, "canvas") and hasattr(obj, "savefig"):          # matplotlib Figure
+        if not hasattr(obj.canvas, "buffer_rgba"):                    # a bare Figure(): no backend yet
+            from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+            FigureCanvasAgg(obj)
         obj.canvas.draw()
         h.update(np.asarray(obj.canvas.buffer_rgba()).tobytes())
     elif isinstance(obj, np.ndarray):
@@ -110,6 +116,27 @@ def signature(obj) -> str:
     else:
         h.update(repr(obj).encode())
     return h.hexdigest()[:16]
+
+
+def display_bundle(obj, *, dpi: float = 80.0) -> dict:
+    """A notebook ``display_data`` output (mime bundle) of a Figure, a pandas object or text.
+
+    A figure becomes a PNG at ``dpi`` and is closed in pyplot (if it is pyplot's).
+    """
+    if hasattr(obj, "savefig") and hasattr(obj, "canvas"):
+        buf = io.BytesIO()
+        obj.savefig(buf, format="png", dpi=dpi)
+        data = {"image/png": base64.b64encode(buf.getvalue()).decode("ascii"), "text/plain": repr(obj)}
+        import matplotlib.pyplot as plt
+
+        plt.close(obj)
+    elif hasattr(obj, "to_html"):
+        data = {"text/html": obj.to_html(), "text/plain": repr(obj)}
+    elif hasattr(obj, "_repr_markdown_"):
+        data = {"text/markdown": obj._repr_markdown_(), "text/plain": str(obj)}
+    else:
+        data = {"text/plain": str(obj)}
+    return {"output_type": "display_data", "data": data, "metadata": {}}
 
 
 @dataclass
@@ -132,6 +159,8 @@ class Explorer:
     widget : ipywidgets.VBox
         Controls above the output: display this (``Explorer`` also displays
         itself as this box).
+    dpi : float
+        Resolution of a rendered figure (dots per inch).
     last : object
         What ``render`` returned last; ``last_signature`` its :func:`signature`;
         ``calls`` how many times it ran.
@@ -144,6 +173,7 @@ class Explorer:
     last: Any = None
     last_signature: str = ""
     calls: int = 0
+    dpi: float = 80.0
     _observers: list = field(default_factory=list, repr=False)
 
     def __post_init__(self):
@@ -161,22 +191,15 @@ class Explorer:
 
     def update(self):
         """Run ``render`` with the current values and show the result."""
-        import matplotlib.pyplot as plt
-
         obj = self.render(**self.values())
         self.calls += 1
         self.last, self.last_signature = obj, signature(obj)
-        self.output.clear_output(wait=True)
-        with self.output:
-            if hasattr(obj, "savefig"):
-                from IPython.display import display
-
-                display(obj)
-                plt.close(obj)
-            else:
-                from IPython.display import display
-
-                display(obj)
+        # The output widget's state is set directly (a display bundle) rather than by
+        # displaying inside ``with output:``: the result looks the same in JupyterLab,
+        # and a headless run (nbclient, the notebook tests) need not mirror a captured
+        # output back to the kernel, which sometimes stalled a cell until its timeout
+        # (jupyter/nbclient issue #312).
+        self.output.outputs = (display_bundle(obj, dpi=self.dpi),)
         return obj
 
     def _changed(self, change):

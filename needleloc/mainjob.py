@@ -1,0 +1,423 @@
+"""The project's full main job (``make demo``): every part on the bundled data.
+
+Run ``python -m needleloc.mainjob --out out``. It writes, under the output folder:
+
+- ``needle/``     the localizer on every sample image (:func:`needleloc.demo.run`):
+                  ``results.csv``, ``summary.txt``, one overlay per image;
+- ``phantom/``    the phantom planner (:func:`phantomkit.demo.run`);
+- ``tracking/``   the Kalman tip tracker on ``data/sequence`` (``measure="difference"``):
+                  ``track.csv`` (one row per frame: measured, filtered and true tip, px,
+                  and the filtered tip's error, mm), ``errors.json``
+                  (:func:`needleloc.track.track_errors` for the difference measure and, for
+                  comparison, the single-frame localizer) and ``tracked.gif`` (every frame,
+                  measured tip red, filtered tip green, truth magenta);
+- ``bench/bench.json``  ``needleloc bench --json`` (per-stage times, the reference budget,
+                  the bin-packed pipeline);
+- ``notebooks/NN_*.html``  every teaching notebook executed (in a temporary copy, so the
+                  repository's files stay without outputs) and rendered to HTML;
+- ``summary.txt`` and ``summary.json``  the summary table printed at the end: accuracy
+                  next to the source's figures and timing next to its 35.01 / 13.28 ms.
+
+Options: ``--out DIR``, ``--skip-notebooks``, ``--skip-bench``, ``--bench-repeat N``.
+A part that fails is reported (traceback on stderr) and the job goes on with the
+others; a notebook that fails is reported and the others are still rendered. Exit
+code 0 when every part ran, 1 when a part (or a notebook) failed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import csv
+import io
+import json
+import shutil
+import sys
+import tempfile
+import time
+import traceback
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+NOTEBOOKS = ROOT / "notebooks"
+SEQUENCE = ROOT / "data" / "sequence"
+
+#: The source's figures the summary is set against (thesis chapter VI, SPEC section 3).
+SOURCE = {
+    "angle_rms_deg": 2.29, "tip_rms_mm": 1.17, "detection": "1417/1417",
+    "tracking_rms_mm": "0.25-0.84 (simulation)",
+    "sequential_ms": 35.01, "pipelined_ms": 13.28, "speedup": 35.01 / 13.28,
+}
+
+__all__ = ["run", "main", "run_notebooks", "track_part", "write_gif", "bench_part",
+           "summary_rows", "format_summary", "SOURCE"]
+
+
+# ----------------------------------------------------------------------------- tracking
+def track_part(out: Path, sequence: Path = SEQUENCE, *, compare_locate: bool = True) -> dict:
+    """Track ``sequence`` with the difference measure; write ``tracking/track.csv`` and ``errors.json``.
+
+    Returns
+    -------
+    dict
+        ``records``, ``seq`` (:func:`needleloc.track.load_sequence`), ``errors``
+        (difference measure), ``errors_locate`` (single-frame localizer, or None)
+        and ``files``.
+    """
+    from needleloc.track import load_sequence, track, track_errors
+
+    folder = Path(out) / "tracking"
+    folder.mkdir(parents=True, exist_ok=True)
+    seq = load_sequence(sequence)
+    px = seq["pixel_mm"] or 0.06
+    t0 = time.perf_counter()
+    recs = track(seq["paths"], fps=seq["fps"], pixel_mm=px, measure="difference")
+    secs = time.perf_counter() - t0
+    errors = track_errors(recs, seq["tips"], px)
+    errors_locate = None
+    if compare_locate:
+        recs_l = track(seq["paths"], fps=seq["fps"], pixel_mm=px, measure="locate")
+        errors_locate = track_errors(recs_l, seq["tips"], px)
+    f_csv = folder / "track.csv"
+    with f_csv.open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["frame", "t_s", "image", "needle", "visible", "found", "gated",
+                    "measured_x_px", "measured_y_px", "tip_x_px", "tip_y_px",
+                    "true_x_px", "true_y_px", "error_mm", "reason"])
+        for r, tt, nd, vis in zip(recs, seq["tips"], seq["needle"], seq["visible"]):
+            def xy(p):
+                return ["", ""] if p is None else [f"{p[0]:.3f}", f"{p[1]:.3f}"]
+            true = [None, None] if not np.all(np.isfinite(tt)) else list(tt)
+            err = ""
+            if r.tip is not None and true[0] is not None:
+                err = f"{np.hypot(*(np.asarray(r.tip) - tt)) * px:.4f}"
+            w.writerow([r.frame, f"{r.t_s:.6f}", r.image or "", int(bool(nd)), int(bool(vis)),
+                        int(r.found), int(r.gated), *xy(r.measured), *xy(r.tip),
+                        *(["", ""] if true[0] is None else [f"{true[0]:.3f}", f"{true[1]:.3f}"]),
+                        err, r.reason])
+    f_err = folder / "errors.json"
+    f_err.write_text(json.dumps({"sequence": str(sequence), "n_frames": len(recs), "fps": seq["fps"],
+                                 "pixel_mm": px, "seconds": round(secs, 3),
+                                 "difference": errors, "locate": errors_locate}, indent=1) + "\n")
+    return dict(records=recs, seq=seq, errors=errors, errors_locate=errors_locate,
+                files=[f_csv, f_err])
+
+
+def write_gif(path: Path, records, seq, *, scale: float = 0.5, fps: float | None = None) -> Path:
+    """Animated GIF of a tracked sequence: one GIF frame per sequence frame.
+
+    Each frame is the B-mode image (downscaled by ``scale``) with the truth
+    (magenta cross), the measured tip (red cross, when there is one) and the
+    Kalman-filtered tip (green circle) drawn, and the frame number. Written
+    with Pillow (shipped with matplotlib); loops forever.
+    """
+    from PIL import Image, ImageDraw
+
+    from needleloc.io import read_image
+
+    if not records:
+        raise ValueError("no records to draw")
+    fps = float(seq.get("fps") or 30.0) if fps is None else float(fps)
+    # a fixed palette: 60 greys for the image and pure colours for the markers (an adaptive
+    # palette of a speckle image would map the few coloured pixels to grey)
+    marks = [(255, 0, 255), (255, 40, 40), (0, 230, 0), (255, 255, 255)]
+    greys = [round(255 * i / 59) for i in range(60)]
+    pal = Image.new("P", (1, 1))
+    pal.putpalette([c for g in greys for c in (g, g, g)] + [c for m in marks for c in m] + [0] * (3 * 192))
+    frames = []
+    for r, p, tt in zip(records, seq["paths"], seq["tips"]):
+        img = read_image(p)
+        h, w = img.shape
+        im = Image.fromarray(img).convert("RGB")
+        if scale != 1.0:
+            im = im.resize((max(1, round(w * scale)), max(1, round(h * scale))), Image.BILINEAR)
+        d = ImageDraw.Draw(im)
+        k = 5
+
+        def cross(pt, col):
+            x, y = pt[0] * scale, pt[1] * scale
+            d.line([(x - k, y - k), (x + k, y + k)], fill=col, width=2)
+            d.line([(x - k, y + k), (x + k, y - k)], fill=col, width=2)
+
+        if np.all(np.isfinite(tt)):
+            x, y = tt[0] * scale, tt[1] * scale
+            d.line([(x - k - 2, y), (x + k + 2, y)], fill=(255, 0, 255), width=2)
+            d.line([(x, y - k - 2), (x, y + k + 2)], fill=(255, 0, 255), width=2)
+        if r.measured is not None:
+            cross(r.measured, (255, 40, 40))
+        if r.tip is not None:
+            x, y = r.tip[0] * scale, r.tip[1] * scale
+            d.ellipse([(x - k - 1, y - k - 1), (x + k + 1, y + k + 1)], outline=(0, 230, 0), width=2)
+        d.rectangle([(0, 0), (im.width, 14)], fill=(0, 0, 0))
+        d.text((3, 1), f"frame {r.frame:3d}  truth +  measured x  filtered o"
+               + ("" if r.found else "  (no measurement)"), fill=(255, 255, 255))
+        frames.append(im.quantize(palette=pal, dither=Image.Dither.NONE))
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    frames[0].save(path, save_all=True, append_images=frames[1:], duration=round(1000.0 / fps),
+                   loop=0, optimize=False, disposal=1)
+    return path
+
+
+# ----------------------------------------------------------------------------- bench
+def bench_part(out: Path, *, repeat: int = 2, images=None) -> dict:
+    """Run ``needleloc bench --json --quiet --repeat N --pixel-mm 0.06`` and write ``bench/bench.json``.
+
+    ``images``: frame files to time (default: the bench's own, ``data/sequence``).
+    Returns the parsed JSON. Raises ``RuntimeError`` when the bench exits non-zero.
+    """
+    from needleloc import cli
+
+    argv = ["bench", "--json", "--quiet", "--repeat", str(int(repeat)), "--pixel-mm", "0.06"]
+    argv += [str(p) for p in (images or [])]
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        code = cli.main(argv)
+    lines = [ln for ln in buf.getvalue().splitlines() if ln.strip().startswith("{")]
+    if code != 0 or not lines:
+        raise RuntimeError(f"needleloc bench exited with {code}: {buf.getvalue()[-500:]}")
+    res = json.loads(lines[-1])
+    folder = Path(out) / "bench"
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / "bench.json").write_text(json.dumps(res, indent=1) + "\n")
+    return res
+
+
+# ----------------------------------------------------------------------------- notebooks
+def run_notebooks(out_dir: Path, nb_dir: Path = NOTEBOOKS, *, pattern: str = "[0-9][0-9]_*.ipynb",
+                  timeout: int = 180, kernel_name: str = "python3") -> list[dict]:
+    """Execute every notebook ``nb_dir/pattern`` and render it to ``out_dir/<name>.html``.
+
+    Each notebook is read into memory and executed with nbclient from a
+    temporary folder holding a copy of it (the working directory of its
+    kernel), so the repository's files are never written and stay without
+    outputs. A notebook that raises is still rendered (with the error in its
+    cell) and reported; the others go on.
+
+    Returns
+    -------
+    list of dict
+        One per notebook: ``name``, ``ok``, ``seconds``, ``html`` (path or None),
+        ``error`` (None, or the exception's first line).
+    """
+    import nbformat
+    from nbclient import NotebookClient
+    from nbconvert import HTMLExporter
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    exporter = HTMLExporter()
+    results = []
+    for src in sorted(Path(nb_dir).glob(pattern)):
+        rec = dict(name=src.name, ok=False, seconds=0.0, html=None, error=None)
+        t0 = time.perf_counter()
+        nb = None
+        try:
+            with tempfile.TemporaryDirectory(prefix="nb_") as tmp:
+                copy = Path(tmp) / src.name
+                shutil.copyfile(src, copy)
+                nb = nbformat.read(copy, as_version=4)
+                client = NotebookClient(nb, timeout=timeout, kernel_name=kernel_name,
+                                        resources={"metadata": {"path": tmp}})
+                client.execute()
+            rec["ok"] = True
+        except Exception as exc:   # a failing notebook is reported, the others go on
+            msg = str(exc).strip().splitlines()
+            rec["error"] = f"{type(exc).__name__}: " + (msg[-1] if msg else "")
+        rec["seconds"] = round(time.perf_counter() - t0, 2)
+        if nb is not None:
+            try:
+                body, _ = exporter.from_notebook_node(nb)
+                f = out_dir / (src.stem + ".html")
+                f.write_text(body, encoding="utf-8")
+                rec["html"] = str(f)
+            except Exception as exc:
+                rec["ok"] = False
+                rec["error"] = (rec["error"] or "") + f" (HTML export failed: {exc})"
+        results.append(rec)
+    return results
+
+
+# ----------------------------------------------------------------------------- summary
+def _f(v, nd=2, unit=""):
+    return "n/a" if v is None else f"{v:.{nd}f}{unit}"
+
+
+def summary_rows(report=None, tracking=None, bench=None) -> list[tuple[str, str, str]]:
+    """(metric, this toolkit, source) rows of the summary table; 'n/a' where a part is missing."""
+    m = report.metrics() if report is not None else {}
+    e = tracking["errors"] if tracking else {}
+    rows = [
+        ("RMS angle error (deg)", _f(m.get("angle_rms_deg")), f"{SOURCE['angle_rms_deg']:.2f}"),
+        ("RMS tip error (mm)", _f(m.get("tip_rms_mm")), f"{SOURCE['tip_rms_mm']:.2f}"),
+        ("detection (needle images)",
+         f"{m['n_detected']}/{m['n_needle']}" if m else "n/a", SOURCE["detection"]),
+        ("no-needle images rejected",
+         f"{m['n_rejected']}/{m['n_no_needle']}" if m else "n/a", "not reported"),
+        ("tracking, filtered tip RMS (mm)", _f(e.get("filtered_rms_mm")), SOURCE["tracking_rms_mm"]),
+    ]
+    b = bench or {}
+    seq = b.get("sequential_ms", (b.get("total") or {}).get("mean_ms"))
+    rows += [
+        ("ms per frame, sequential", _f(seq, 1), f"{SOURCE['sequential_ms']:.2f}"),
+        ("ms per frame, pipelined", _f(b.get("pipelined_ms"), 1), f"{SOURCE['pipelined_ms']:.2f}"),
+        ("speed-up", _f(b.get("speedup")), f"{SOURCE['speedup']:.2f}"),
+    ]
+    return rows
+
+
+def format_summary(rows, *, bench=None, parts=None) -> str:
+    """The summary table as text (with the bins/cores note and the parts' status)."""
+    w0 = max(len(r[0]) for r in rows)
+    w1 = max(len("this toolkit"), *(len(r[1]) for r in rows))
+    lines = [f"{'metric':<{w0}}  {'this toolkit':>{w1}}  source",
+             f"{'-' * w0}  {'-' * w1}  {'-' * 24}"]
+    lines += [f"{a:<{w0}}  {b:>{w1}}  {c}" for a, b, c in rows]
+    lines.append("")
+    lines.append("Source: real phantom images vs an optical tracker (1 mm / 1 deg), C++ on a Xeon 2 GHz "
+                 "with 4 bins; here: simulated PyMUST images vs exact truth, Python.")
+    if bench and "bins" in bench:
+        lines.append(f"Pipelined: {len(bench['bins'])} bins, one {bench.get('backend', 'process')} per bin, "
+                     f"{bench.get('cores')} cores; sequential = OpenCV 1 thread "
+                     f"(data: {bench.get('source', '?')}, {bench.get('frames')} frames x "
+                     f"{bench.get('repeat')} repeats).")
+    if parts:
+        lines.append("")
+        lines.append("Parts: " + ", ".join(f"{k} {'ok' if ok else 'FAILED'}" for k, ok in parts.items()))
+    return "\n".join(lines)
+
+
+# ----------------------------------------------------------------------------- job
+def run(out: Path, *, skip_notebooks: bool = False, skip_bench: bool = False, bench_repeat: int = 2,
+        bench_images=None, nb_dir: Path = NOTEBOOKS, sequence: Path = SEQUENCE) -> dict:
+    """Run every part of the main job into ``out``; returns what each part produced.
+
+    Returns
+    -------
+    dict
+        ``parts`` (name -> True/False/None for skipped), ``report``, ``tracking``,
+        ``bench``, ``notebooks`` (list from :func:`run_notebooks`), ``summary`` (text)
+        and ``exit_code`` (0 when every part ran, 1 otherwise).
+    """
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    parts: dict[str, bool | None] = {}
+    res: dict = dict(report=None, tracking=None, bench=None, notebooks=[])
+
+    def part(name, fn):
+        print(f"\n===== {name} =====", flush=True)
+        t0 = time.perf_counter()
+        try:
+            value = fn()
+        except Exception:
+            traceback.print_exc()
+            print(f"[{name}] FAILED (see the traceback above); going on", flush=True)
+            parts[name] = False
+            return None
+        parts[name] = True
+        print(f"[{name}] done in {time.perf_counter() - t0:.1f} s", flush=True)
+        return value
+
+    def needle():
+        from needleloc import demo
+
+        report, written = demo.run(out)
+        print(report.summary())
+        print(f"-> {out / 'needle'}/ (results.csv, summary.txt, "
+              f"{sum(1 for f in written if f.parent.name == 'overlays')} overlays)")
+        return report
+
+    def phantom():
+        from phantomkit import demo
+
+        written = demo.run(out)
+        print(f"-> {len(written)} files in {out / 'phantom'}/")
+        return written
+
+    def tracking():
+        tr = track_part(out, sequence)
+        e, el = tr["errors"], tr["errors_locate"]
+        print(f"difference measure: filtered tip RMS {_f(e['filtered_rms_mm'])} mm over "
+              f"{e['n_filtered']}/{e['n_needle']} needle frames; raw {_f(e['raw_rms_mm'])} mm over {e['n_raw']}")
+        if el:
+            print(f"single-frame localizer (measure='locate'): filtered tip RMS {_f(el['filtered_rms_mm'])} mm "
+                  f"({el['n_without_estimate']} needle frames without an estimate)")
+        print(f"-> {out / 'tracking'}/track.csv, errors.json")
+        return tr
+
+    def gif():
+        tr = res["tracking"]
+        if tr is None:
+            raise RuntimeError("no track to draw (the tracking part failed)")
+        f = write_gif(out / "tracking" / "tracked.gif", tr["records"], tr["seq"])
+        print(f"-> {f} ({len(tr['records'])} frames)")
+        return f
+
+    def bench():
+        b = bench_part(out, repeat=bench_repeat, images=bench_images)
+        print(f"locate: {b['total']['mean_ms']:.1f} ms per frame (median {b['total']['median_ms']:.1f}); "
+              f"sequential {_f(b.get('sequential_ms'), 1)} ms, pipelined {_f(b.get('pipelined_ms'), 1)} ms, "
+              f"speed-up {_f(b.get('speedup'))}")
+        print(f"-> {out / 'bench' / 'bench.json'}")
+        return b
+
+    def notebooks():
+        recs = run_notebooks(out / "notebooks", nb_dir)
+        for r in recs:
+            print(f"  {r['name']:<32} {'ok' if r['ok'] else 'FAILED'}  {r['seconds']:6.1f} s"
+                  + (f"  {r['error']}" if r["error"] else ""))
+        res["notebooks"] = recs
+        bad = [r["name"] for r in recs if not r["ok"]]
+        if not recs:
+            print("  (no notebooks found)")
+        print(f"-> {out / 'notebooks'}/ ({sum(r['html'] is not None for r in recs)} HTML files)")
+        if bad:
+            raise RuntimeError(f"{len(bad)} notebook(s) failed: {', '.join(bad)}")
+        return recs
+
+    res["report"] = part("needle localization (data/samples)", needle)
+    part("phantom planner", phantom)
+    res["tracking"] = part("tracking (data/sequence)", tracking)
+    part("tracked GIF", gif)
+    if skip_bench:
+        parts["benchmark"] = None
+    else:
+        res["bench"] = part("benchmark (needleloc bench)", bench)
+    if skip_notebooks:
+        parts["notebooks"] = None
+    else:
+        part("notebooks -> HTML", notebooks)
+
+    shown = {k: v for k, v in parts.items() if v is not None}
+    rows = summary_rows(res["report"], res["tracking"], res["bench"])
+    text = format_summary(rows, bench=res["bench"], parts=shown)
+    (out / "summary.txt").write_text(text + "\n")
+    (out / "summary.json").write_text(json.dumps(
+        {"rows": [dict(metric=a, toolkit=b, source=c) for a, b, c in rows],
+         "parts": parts, "notebooks": res["notebooks"]}, indent=1) + "\n")
+    print("\n===== summary: this toolkit next to the source =====\n")
+    print(text)
+    print(f"\nResults written to: {out}/")
+    res.update(parts=parts, summary=text, exit_code=0 if all(v is not False for v in parts.values()) else 1)
+    return res
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m needleloc.mainjob", description=__doc__.splitlines()[0])
+    ap.add_argument("--out", default="out", help="output folder (default out/)")
+    ap.add_argument("--skip-notebooks", action="store_true", help="do not execute and render the notebooks")
+    ap.add_argument("--skip-bench", action="store_true", help="do not run the benchmark")
+    ap.add_argument("--bench-repeat", type=int, default=2, metavar="N",
+                    help="passes of the benchmark over the frames (default 2)")
+    args = ap.parse_args(argv)
+    if args.bench_repeat < 1:
+        ap.error("--bench-repeat must be >= 1")
+    res = run(Path(args.out), skip_notebooks=args.skip_notebooks, skip_bench=args.skip_bench,
+              bench_repeat=args.bench_repeat)
+    return res["exit_code"]
+
+
+if __name__ == "__main__":
+    sys.exit(main())

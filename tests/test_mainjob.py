@@ -1,0 +1,159 @@
+"""The full main job (needleloc.mainjob, ``make demo``): every output file, failures, notebook rendering."""
+
+import csv
+import json
+from pathlib import Path
+
+import nbformat
+import pytest
+from nbformat.v4 import new_code_cell, new_markdown_cell, new_notebook
+
+from needleloc import mainjob
+
+ROOT = Path(__file__).resolve().parents[1]
+SEQ = ROOT / "data" / "sequence"
+N_FRAMES = len(json.loads((SEQ / "truth.json").read_text())["frames"])
+N_SAMPLES = len(json.loads((ROOT / "data" / "samples" / "truth.json").read_text())["images"])
+
+
+@pytest.fixture(scope="module")
+def job(tmp_path_factory):
+    out = tmp_path_factory.mktemp("out")
+    # a short real bench: 8 frames of the sequence, one repeat
+    res = mainjob.run(out, skip_notebooks=True, bench_repeat=1,
+                      bench_images=sorted(SEQ.glob("*.png"))[20:28])
+    return out, res
+
+
+def test_job_ran_every_part(job):
+    out, res = job
+    assert res["exit_code"] == 0
+    assert res["parts"]["notebooks"] is None            # skipped
+    assert all(v for k, v in res["parts"].items() if k != "notebooks")
+
+
+def test_needle_outputs(job):
+    out, _ = job
+    rows = list(csv.DictReader((out / "needle" / "results.csv").open()))
+    assert len(rows) == N_SAMPLES == 33
+    assert len(list((out / "needle" / "overlays").glob("*.png"))) == N_SAMPLES
+    assert "28/28" in (out / "needle" / "summary.txt").read_text()
+
+
+def test_phantom_outputs(job):
+    out, _ = job
+    names = {p.name for p in (out / "phantom").iterdir()}
+    assert "water_speed.csv" in names and any(n.startswith("plan_") for n in names)
+
+
+def test_tracking_outputs(job):
+    out, _ = job
+    rows = list(csv.DictReader((out / "tracking" / "track.csv").open()))
+    assert len(rows) == N_FRAMES == 60
+    assert [int(r["frame"]) for r in rows] == list(range(60))
+    needle = [r for r in rows if r["needle"] == "1"]
+    assert needle and all(r["true_x_px"] for r in needle)
+    assert all(r["error_mm"] for r in needle)                      # a filtered tip on every needle frame
+    assert max(float(r["error_mm"]) for r in needle) < 2.0
+    err = json.loads((out / "tracking" / "errors.json").read_text())
+    assert err["n_frames"] == 60
+    assert err["difference"]["filtered_rms_mm"] < 0.6             # README: 0.41 mm
+    assert err["locate"]["filtered_rms_mm"] > err["difference"]["filtered_rms_mm"]
+
+
+def test_gif_has_one_frame_per_sequence_frame(job):
+    from PIL import Image
+
+    out, _ = job
+    im = Image.open(out / "tracking" / "tracked.gif")
+    assert im.format == "GIF" and im.n_frames == N_FRAMES
+    assert im.size == (320, 240)
+    assert im.info.get("duration") in (30, 33, 34)
+    # the markers are drawn in colour: find a magenta (truth) pixel in a needle frame
+    im.seek(30)
+    rgb = im.convert("RGB")
+    assert (255, 0, 255) in {c for _, c in rgb.getcolors(maxcolors=4096)}
+
+
+def test_bench_output(job):
+    out, res = job
+    b = json.loads((out / "bench" / "bench.json").read_text())
+    assert b["frames"] == 8 and b["repeat"] == 1
+    assert b["total"]["mean_ms"] > 0
+    assert b == res["bench"]
+
+
+def test_summary_has_the_source_figures(job):
+    out, res = job
+    text = (out / "summary.txt").read_text()
+    for s in ("2.29", "1.17", "35.01", "13.28", "2.64", "1417/1417", "28/28", "5/5"):
+        assert s in text, s
+    assert "RMS angle error (deg)" in text and "ms per frame, pipelined" in text
+    rows = {r["metric"]: r for r in json.loads((out / "summary.json").read_text())["rows"]}
+    assert float(rows["RMS tip error (mm)"]["toolkit"]) < 0.6
+    assert rows["RMS angle error (deg)"]["source"] == "2.29"
+    if "pipelined_ms" in res["bench"]:
+        assert rows["ms per frame, pipelined"]["toolkit"] != "n/a"
+
+
+def test_a_failing_part_is_reported_and_the_rest_runs(tmp_path, monkeypatch, capsys):
+    def boom(*a, **k):
+        raise RuntimeError("tracking broke")
+
+    monkeypatch.setattr(mainjob, "track_part", boom)
+    res = mainjob.run(tmp_path, skip_notebooks=True, skip_bench=True)
+    assert res["exit_code"] == 1
+    p = res["parts"]
+    assert p["tracking (data/sequence)"] is False and p["tracked GIF"] is False
+    assert p["needle localization (data/samples)"] and p["phantom planner"]
+    assert (tmp_path / "needle" / "results.csv").is_file()
+    text = (tmp_path / "summary.txt").read_text()
+    assert "tracking (data/sequence) FAILED" in text and "n/a" in text
+    assert "tracking broke" in capsys.readouterr().err
+
+
+def test_cli_options(monkeypatch, tmp_path):
+    seen = {}
+
+    def fake_run(out, **kw):
+        seen.update(kw, out=out)
+        return {"exit_code": 1}
+
+    monkeypatch.setattr(mainjob, "run", fake_run)
+    code = mainjob.main(["--out", str(tmp_path), "--skip-notebooks", "--skip-bench", "--bench-repeat", "3"])
+    assert code == 1
+    assert seen == dict(out=tmp_path, skip_notebooks=True, skip_bench=True, bench_repeat=3)
+    with pytest.raises(SystemExit):
+        mainjob.main(["--bench-repeat", "0"])
+
+
+def _nb(path, cells):
+    nb = new_notebook(cells=cells, metadata={"kernelspec": {"name": "python3", "display_name": "Python 3",
+                                                            "language": "python"}})
+    nbformat.write(nb, path)
+
+
+def test_run_notebooks_renders_and_reports_failures(tmp_path):
+    nbs = tmp_path / "nbs"
+    nbs.mkdir()
+    _nb(nbs / "01_tiny.ipynb", [new_markdown_cell("# Tiny"), new_code_cell("print(6 * 7)")])
+    _nb(nbs / "02_bad.ipynb", [new_code_cell("raise ValueError('deliberate failure')"),
+                               new_code_cell("print('never')")])
+    _nb(nbs / "03_after.ipynb", [new_code_cell("import os; print('cwd', os.getcwd())")])
+    _nb(nbs / "notes.ipynb", [new_code_cell("print('not numbered')")])      # not NN_*: ignored
+    recs = mainjob.run_notebooks(tmp_path / "html", nbs)
+    assert [r["name"] for r in recs] == ["01_tiny.ipynb", "02_bad.ipynb", "03_after.ipynb"]
+    ok, bad, after = recs
+    assert ok["ok"] and ok["error"] is None
+    html = Path(ok["html"]).read_text()
+    assert "42" in html and "Tiny" in html
+    assert not bad["ok"] and "deliberate failure" in bad["error"]
+    assert "deliberate failure" in Path(bad["html"]).read_text()      # rendered with its error
+    assert after["ok"]                                                 # the job went on
+    # the kernel ran in a temporary copy, not in the notebooks' folder
+    assert str(nbs) not in Path(after["html"]).read_text()
+    # the source files stay without outputs
+    for f in nbs.glob("*.ipynb"):
+        for c in nbformat.read(f, as_version=4).cells:
+            if c.cell_type == "code":
+                assert not c.outputs and c.execution_count is None
