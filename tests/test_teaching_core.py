@@ -107,3 +107,30 @@ def test_explorer_output_holds_the_rendered_png():
     df = pd.DataFrame({"a": [1, 2]})
     assert "<table" in display_bundle(df)["data"]["text/html"]
     assert display_bundle(Check(True, "yes"))["data"]["text/markdown"].startswith("**Correct.**")
+
+
+def test_as_number_near_first_mistake():
+    from phantomkit.teaching import as_number, first_mistake, near
+
+    assert as_number("2.5") == 2.5 and as_number(np.int64(3)) == 3.0
+    assert as_number("x") is None and as_number(None) is None and as_number(math.inf) is None
+    assert near(100.9, 100.0) and not near(101.1, 100.0) and near(101.5, 100.0, 0.02)
+    assert not near(0.0, 0.0) and not near(math.nan, 1.0)
+    mistakes = [(50.0, "half: you used 10/d"), (200.0, "double")]
+    assert first_mistake(50.2, mistakes) == "half: you used 10/d"
+    assert first_mistake(199.0, mistakes) == "double" and first_mistake(120.0, mistakes) is None
+
+
+def test_check_choice():
+    from phantomkit.teaching import check_choice
+
+    why = {"a": "a is about speed", "c": "c is about memory"}
+    assert check_choice("b", "b", why, "b: the GIL").message == "b: the GIL"
+    assert check_choice(" (B) ", "b", why, "ok").ok
+    r = check_choice("a", "b", why, "ok")
+    assert not r.ok and r.message == "(a) is not it: a is about speed"
+    r = check_choice("z", "b", why, "ok")
+    assert not r.ok and "'a', 'b', 'c'" in r.message and "'z'" in r.message
+    r = check_choice(None, "b", why, "ok", name="answer_2")
+    assert not r.ok and r.message.startswith("no answer yet: set answer_2")
+    assert check_choice(3, "b", why, "ok").ok is False                 # not a letter: no exception

@@ -131,7 +131,7 @@ def test_check_3_3():
     assert tg.check_3_3("b").ok and tg.check_3_3("(B)").ok
     for wrong in "acd":
         r = tg.check_3_3(wrong)
-        assert not r.ok and r.message.startswith("no:")
+        assert not r.ok and r.message.startswith(f"({wrong}) is not it:")
     assert not tg.check_3_3("z").ok and not tg.check_3_3(None).ok
 
 
@@ -283,5 +283,5 @@ def test_check_4_3():
     assert tl.check_4_3("b").ok
     for wrong in "acd":
         r = tl.check_4_3(wrong)
-        assert not r.ok and r.message.startswith("no:")
+        assert not r.ok and r.message.startswith(f"({wrong}) is not it:")
     assert not tl.check_4_3("e").ok and not tl.check_4_3(None).ok

@@ -10,6 +10,8 @@
 are shared with phantomkit's notebooks (:mod:`phantomkit.teaching`).
 """
 
-from phantomkit.teaching import Check, Explorer, check_number, display_bundle, not_answered, signature
+from phantomkit.teaching import (Check, Explorer, as_number, check_choice, check_number, display_bundle,
+                                 first_mistake, near, not_answered, signature)
 
-__all__ = ["Check", "Explorer", "check_number", "display_bundle", "not_answered", "signature"]
+__all__ = ["Check", "Explorer", "as_number", "check_choice", "check_number", "display_bundle",
+           "first_mistake", "near", "not_answered", "signature"]

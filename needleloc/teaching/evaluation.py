@@ -37,7 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
-from phantomkit.teaching import Check, Explorer, check_number, not_answered
+from phantomkit.teaching import Check, Explorer, check_choice, check_number, not_answered
 
 __all__ = [
     "DATA", "TRUTH", "SEQUENCE", "PIXEL_MM", "SOURCE",
@@ -716,9 +716,5 @@ _EX3 = {
 
 def check_07_3(answer) -> Check:
     """Exercise 3 (multiple choice A-D): why short shafts are missed and ``measure="locate"`` tracks worse."""
-    if not_answered(answer):
-        return Check(False, "no answer yet: set answer_3 to one letter, 'A', 'B', 'C' or 'D'.")
-    if not isinstance(answer, str) or answer.strip().upper() not in _EX3:
-        return Check(False, f"answer with one letter 'A'-'D', got {answer!r}.")
-    k = answer.strip().upper()
-    return Check(k == "B", _EX3[k])
+    why_not = {k: v.removeprefix("No: ") for k, v in _EX3.items() if k != "B"}
+    return check_choice(answer, "B", why_not, _EX3["B"].removeprefix("Right: "), name="answer_3")

@@ -33,7 +33,7 @@ from needleloc import compare as _compare
 from needleloc import evaluate as _evaluate
 from needleloc import gabor as _gabor
 from needleloc.io import read_image
-from phantomkit.teaching import Check, Explorer, not_answered
+from phantomkit.teaching import Check, Explorer, check_choice, not_answered
 
 __all__ = [
     "DATA", "SAMPLES", "TRUTH", "PIXEL_MM", "sample_names", "load_sample", "needle_samples",
@@ -650,23 +650,17 @@ EX3_CHOICES = {
 
 def check_3_3(answer) -> Check:
     """Exercise 3 (multiple choice, one letter): why eq. 9 as printed gives a lower shaft contrast."""
-    if not_answered(answer):
-        return Check(False, "no answer yet: set answer_3 to one letter, 'a', 'b', 'c' or 'd'.")
-    a = str(answer).strip().lower().strip("()")
     why = {
-        "a": "no: the contrast is (line mean - median) / spread of the same response, a ratio, so "
+        "a": "the contrast is (line mean - median) / spread of the same response, a ratio, so "
              "any scale factor of the kernel cancels out.",
-        "c": "no: both kernels were built with the same theta = angle_deg + 90; the relation only ties "
+        "c": "both kernels were built with the same theta = angle_deg + 90; the relation only ties "
              "sigma to lambda.",
-        "d": "no: averaging along a straight needle helps (the shaft is straight over hundreds of px "
+        "d": "averaging along a straight needle helps (the shaft is straight over hundreds of px "
              "and adds up coherently); what hurts is the envelope's width across the needle, which lets "
              "many stripes respond to texture beside it.",
     }
-    if a == "b":
-        return Check(True, "one octave of bandwidth (sigma = 0.56 lambda) gives about one positive and "
-                           "two negative lobes across the line: a line detector, not a texture detector. "
-                           "The right panel of the relation figure shows the thesis kernel's stripes "
-                           "replicating the needle on parallel lines.")
-    if a in why:
-        return Check(False, why[a])
-    return Check(False, f"answer with one letter among {sorted(EX3_CHOICES)}, got {answer!r}.")
+    right = ("one octave of bandwidth (sigma = 0.56 lambda) gives about one positive and "
+             "two negative lobes across the line: a line detector, not a texture detector. "
+             "The right panel of the relation figure shows the thesis kernel's stripes "
+             "replicating the needle on parallel lines.")
+    return check_choice(answer, "b", why, right, name="answer_3")

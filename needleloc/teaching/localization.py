@@ -36,7 +36,7 @@ from needleloc.locate import locate
 from needleloc.overlay import draw_overlay
 from needleloc.teaching.gabor import (PIXEL_MM, SAMPLES, TRUTH, _display, load_sample,
                                       new_figure, sample_names)
-from phantomkit.teaching import Check, Explorer, check_number, not_answered
+from phantomkit.teaching import Check, Explorer, check_choice, check_number, not_answered
 
 __all__ = [
     "localize", "quadrant", "angle_search_figure", "quadrant_figure", "eq13_table",
@@ -879,20 +879,14 @@ EX3_CHOICES = {
 
 def check_4_3(answer) -> Check:
     """Exercise 3 (multiple choice, one letter): why the quadrant method fails on agar_L08_01.png."""
-    if not_answered(answer):
-        return Check(False, "no answer yet: set answer_3 to one letter, 'a', 'b', 'c' or 'd'.")
-    a = str(answer).strip().lower().strip("()")
     why = {
-        "a": "no: the tuned threshold is clipped only when alpha x T_otsu > 255; at alpha = 135 it is about "
+        "a": "the tuned threshold is clipped only when alpha x T_otsu > 255; at alpha = 135 it is about "
              "221 here, and the binary image at alpha is not empty: RANSAC fitted a line in it (left panel).",
-        "c": "no: for alpha = 135 (left entry) the printed eq. (13) is right, theta = 90 + atan m; it is "
+        "c": "for alpha = 135 (left entry) the printed eq. (13) is right, theta = 90 + atan m; it is "
              "wrong for alpha = 225 (SPEC erratum 8).",
-        "d": "no: the localizer seeds RANSAC (rng=0) and draws hundreds of hypotheses; the line it fits "
+        "d": "the localizer seeds RANSAC (rng=0) and draws hundreds of hypotheses; the line it fits "
              "is the dominant structure of the binary image at alpha, and the needle is not in it.",
     }
-    if a == "b":
-        return Check(True, "the quadrant method assumes the needle within ~20 deg of 45 or 135 deg. The "
-                           "automatic search scans every orientation and finds the 8 deg needle.")
-    if a in why:
-        return Check(False, why[a])
-    return Check(False, f"answer with one letter among {sorted(EX3_CHOICES)}, got {answer!r}.")
+    right = ("the quadrant method assumes the needle within ~20 deg of 45 or 135 deg. The "
+             "automatic search scans every orientation and finds the 8 deg needle.")
+    return check_choice(answer, "b", why, right, name="answer_3")

@@ -30,8 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from phantomkit.teaching import Explorer
-from phantomkit.teaching import Check, not_answered
+from phantomkit.teaching import Check, Explorer, check_choice, not_answered
 
 __all__ = [
     "DATA", "SOURCE_BINS", "table3_frame", "sample_frames", "measure_stages",
@@ -710,15 +709,9 @@ _EX6_3_WHY = {
 
 def check_6_3(answer) -> Check:
     """Exercise 3: multiple choice (:data:`EX6_3_CHOICES`), answer a letter."""
-    if not_answered(answer):
-        return Check(False, "no answer yet: set answer_3 to one letter, 'a' to 'd'.")
-    a = str(answer).strip().strip("()").lower()
-    if a not in EX6_3_CHOICES:
-        return Check(False, f"answer with one letter 'a' to 'd', got {answer!r}.")
-    if a == "b":
-        return Check(True, "the GIL lets one thread run Python at a time. The Python half of a "
-                     "frame (angle refinement loop, RANSAC, tip and score) cannot overlap, so one "
-                     "thread per bin gives 1.1-1.3x whatever the core count; one process per "
-                     "bin (ProcessPipeline) has its own interpreter and reaches the machine's "
-                     "ceiling.")
-    return Check(False, f"({a}) is not it: {_EX6_3_WHY[a]}")
+    right = ("the GIL lets one thread run Python at a time. The Python half of a "
+             "frame (angle refinement loop, RANSAC, tip and score) cannot overlap, so one "
+             "thread per bin gives 1.1-1.3x whatever the core count; one process per "
+             "bin (ProcessPipeline) has its own interpreter and reaches the machine's "
+             "ceiling.")
+    return check_choice(answer, "b", _EX6_3_WHY, right, name="answer_3")

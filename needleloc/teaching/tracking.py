@@ -38,9 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
-from phantomkit.teaching import Check, not_answered
-from phantomkit.teaching import Explorer
-from phantomkit.teaching import signature as _signature
+from phantomkit.teaching import Check, Explorer, check_choice, not_answered
 
 __all__ = [
     "Explorer", "DATA", "SEQUENCE_DIR", "sample_sequence", "fig_sequence_frames", "fig13_sequence_angle",
@@ -996,18 +994,12 @@ _EX5_2_WHY = {
 
 def check_5_2(answer) -> Check:
     """Exercise 2: multiple choice (:data:`EX5_2_CHOICES`), answer a letter."""
-    if not_answered(answer):
-        return Check(False, "no answer yet: set answer_2 to one letter, 'a' to 'd'.")
-    a = str(answer).strip().strip("()").lower()
-    if a not in EX5_2_CHOICES:
-        return Check(False, f"answer with one letter 'a' to 'd', got {answer!r}.")
-    if a == "c":
-        return Check(True, "K = P H' (H P H' + R)^-1 grows with P, and P grows with Q: the "
-                     "steady-state gain depends on Q/R only. A large gain follows a change of "
-                     "motion within a few frames but passes the measurement noise through; a "
-                     "small one averages the noise away but lags (the stop at the end of the "
-                     "insertion).")
-    return Check(False, f"({a}) is not it: {_EX5_2_WHY[a]}")
+    right = ("K = P H' (H P H' + R)^-1 grows with P, and P grows with Q: the "
+             "steady-state gain depends on Q/R only. A large gain follows a change of "
+             "motion within a few frames but passes the measurement noise through; a "
+             "small one averages the noise away but lags (the stop at the end of the "
+             "insertion).")
+    return check_choice(answer, "c", _EX5_2_WHY, right, name="answer_2")
 
 
 #: Exercise 3: covariance (px^2) of the white pixels of a frame difference, image coordinates

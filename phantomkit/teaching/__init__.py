@@ -33,7 +33,8 @@ from typing import Any, Callable
 
 import numpy as np
 
-__all__ = ["Check", "check_number", "not_answered", "Explorer", "signature", "display_bundle"]
+__all__ = ["Check", "check_number", "check_choice", "not_answered", "as_number", "near", "first_mistake",
+           "Explorer", "signature", "display_bundle"]
 
 
 @dataclass(frozen=True)
@@ -96,6 +97,62 @@ def check_number(answer, expected: float, *, rel: float | None = None, abs_tol: 
     if hint:
         msg += " " + hint
     return Check(False, msg)
+
+
+def as_number(answer) -> float | None:
+    """``float(answer)`` when it is a finite number, else ``None``."""
+    try:
+        a = float(answer)
+    except (TypeError, ValueError):
+        return None
+    return a if math.isfinite(a) else None
+
+
+def near(a: float, b: float, rel: float = 0.01) -> bool:
+    """``a`` within ``rel`` (relative) of a non-zero ``b``."""
+    return b != 0 and math.isfinite(a) and abs(a - b) <= abs(b) * rel
+
+
+def first_mistake(a: float, mistakes, rel: float = 0.01) -> str | None:
+    """The explanation of the first ``(value, why)`` in ``mistakes`` that ``a`` is ``near``.
+
+    A checker lists what the usual mistakes give (e.g. "10/d instead of
+    20/d" -> half the right value) so that it can say *why* an answer is
+    wrong rather than only that it is.
+    """
+    for value, why in mistakes:
+        if near(a, value, rel):
+            return why
+    return None
+
+
+def check_choice(answer, correct: str, why_not: dict, right: str, *, name: str = "answer") -> Check:
+    """Check a multiple-choice answer given as one letter (case, spaces and brackets ignored).
+
+    Parameters
+    ----------
+    answer : str or None
+        The student's letter.
+    correct : str
+        The right letter.
+    why_not : dict of str -> str
+        For every wrong letter, why it is wrong.
+    right : str
+        The message for the right letter (what makes it right).
+    name : str
+        The answer variable's name, for the "no answer yet" message.
+    """
+    letters = sorted({correct.lower(), *(k.lower() for k in why_not)})
+    listed = ", ".join(f"'{k}'" for k in letters)
+    if not_answered(answer):
+        return Check(False, f"no answer yet: set {name} to one letter among {listed}.")
+    a = str(answer).strip().strip("()").strip().lower()
+    if a == correct.lower():
+        return Check(True, right)
+    why = {k.lower(): v for k, v in why_not.items()}.get(a)
+    if why is None:
+        return Check(False, f"answer with one letter among {listed}, got {answer!r}.")
+    return Check(False, f"({a}) is not it: {why}")
 
 
 def signature(obj) -> str:

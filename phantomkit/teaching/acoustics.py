@@ -44,7 +44,7 @@ from matplotlib.figure import Figure
 
 from phantomkit import signals, tables, tank, water
 from phantomkit._validate import ValidityWarning
-from phantomkit.teaching import Check, Explorer, check_number, not_answered
+from phantomkit.teaching import Check, Explorer, as_number, check_number, first_mistake, near, not_answered
 
 __all__ = [
     "water_speed_table", "table1_impedance", "interface_table", "thesis_examples",
@@ -680,18 +680,6 @@ EX3 = {"agar_density": 1020.0, "agar_speed": 1540.0, "temp_c": 25.0,
        "water_density": 997.047, "water_speed": 1496.73}
 
 
-def _near(a: float, b: float, rel: float = 0.01) -> bool:
-    return b != 0 and math.isfinite(a) and abs(a - b) <= abs(b) * rel
-
-
-def _number(answer):
-    try:
-        a = float(answer)
-    except (TypeError, ValueError):
-        return None
-    return a if math.isfinite(a) else None
-
-
 def check_01_1(answer) -> Check:
     """Exercise 1: attenuation in dB/cm at 5 MHz from two amplitude-spectrum values.
 
@@ -703,7 +691,7 @@ def check_01_1(answer) -> Check:
     expected = -(20 / d) * math.log10(ratio)
     if not_answered(answer):
         return Check(False, "no answer yet: set answer_1 to the attenuation at 5 MHz in dB/cm.")
-    a = _number(answer)
+    a = as_number(answer)
     if a is None:
         return check_number(answer, expected, what="the attenuation", unit="dB/cm")
     wrong = [
@@ -720,12 +708,12 @@ def check_01_1(answer) -> Check:
         (-(20 / d) * math.log10(ratio ** 2), "you squared the ratio (power) and still used 20/d: with a "
          "power ratio use 10/d."),
     ]
-    if _near(a, expected):
+    if near(a, expected):
         return Check(True, f"{a:.3f} dB/cm = -(20/d) log10(A/A0) with A/A0 = {ratio:.4f}, d = {d} cm "
                            f"(that is {expected / e['frequency_mhz']:.3f} dB/(cm MHz) if linear in f).")
-    for value, why in wrong:
-        if _near(a, value):
-            return Check(False, f"{a:.4g} dB/cm: " + why)
+    why = first_mistake(a, wrong)
+    if why:
+        return Check(False, f"{a:.4g} dB/cm: " + why)
     return check_number(a, expected, what="the attenuation", unit="dB/cm",
                         hint="Use alpha = -(20/d) log10(A/A0) with the amplitude ratio A/A0 = 0.21/0.80.")
 
@@ -742,10 +730,10 @@ def check_01_2(answer) -> Check:
     expected = d ** 2 / (4 * lam) * 1e3
     if not_answered(answer):
         return Check(False, "no answer yet: set answer_2 to the near-field length N in mm.")
-    a = _number(answer)
+    a = as_number(answer)
     if a is None:
         return check_number(answer, expected, what="the near-field length", unit="mm")
-    if _near(a, expected):
+    if near(a, expected):
         return Check(True, f"N = D²/(4λ) = ({e['diameter_mm']} mm)² / (4 × {lam * 1e3:.4f} mm) = {a:.1f} mm: "
                            "put the sample at least this far from the transducer.")
     wrong = [
@@ -758,9 +746,9 @@ def check_01_2(answer) -> Check:
         (d ** 2 * f / (4 * 1540.0) * 1e3, "you used 1540 m/s, a tissue speed: the near field is in the "
          "tank water, 1482.4 m/s at 20 °C."),
     ]
-    for value, why in wrong:
-        if _near(a, value):
-            return Check(False, f"{a:.4g}: " + why)
+    why = first_mistake(a, wrong)
+    if why:
+        return Check(False, f"{a:.4g}: " + why)
     return check_number(a, expected, what="N", unit="mm",
                         hint="λ = c/f with c = 1482.4 m/s (water, 20 °C); N = D²/(4λ).")
 
@@ -779,10 +767,10 @@ def check_01_3(answer) -> Check:
     if not_answered(answer):
         return Check(False, "no answer yet: set answer_3 to the reflected intensity fraction "
                             "(a number between 0 and 1, e.g. 0.01 for 1 %).")
-    a = _number(answer)
+    a = as_number(answer)
     if a is None:
         return check_number(answer, expected, what="the intensity reflection coefficient")
-    if _near(a, expected, 0.02):
+    if near(a, expected, 0.02):
         return Check(True, f"R_I = R² = ({r:.4f})² = {a:.3g}: only {100 * a:.3f} % of the intensity is "
                            "reflected, so agar couples well to water (R > 0: no phase inversion).")
     z1_t1 = 1000 * 1480
@@ -797,9 +785,9 @@ def check_01_3(answer) -> Check:
                     "997.05 kg/m³ × 1496.73 m/s (phantomkit.water)."),
         (100 * r, "that is the pressure coefficient in percent; the intensity fraction is R² (as a fraction)."),
     ]
-    for value, why in wrong:
-        if _near(a, value, 0.02):
-            return Check(False, f"{a:.4g}: " + why)
+    why = first_mistake(a, wrong, 0.02)
+    if why:
+        return Check(False, f"{a:.4g}: " + why)
     if a < 0 or a > 1:
         return Check(False, f"{a:.4g} is not a fraction of the intensity: it must lie between 0 and 1.")
     return check_number(a, expected, rel=0.02, what="R_I",

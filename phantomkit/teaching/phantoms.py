@@ -41,7 +41,7 @@ from matplotlib.patches import Rectangle
 from phantomkit import ethanol, recipes, tables
 from phantomkit._validate import ValidityWarning
 from phantomkit.planner import plan
-from phantomkit.teaching import Check, Explorer, check_number, not_answered
+from phantomkit.teaching import Check, Explorer, as_number, check_number, first_mistake, near, not_answered
 
 __all__ = [
     "Report", "tissue_table", "materials_table", "agar_gelatin_table", "recipe_table", "scaled_recipe",
@@ -504,16 +504,6 @@ EX2 = {"diameter_cm": 10.0, "height_cm": 15.0, "recipe": "agar-gelatin", "agar_g
 EX3 = {"tissue": "Breast", "excluded": ("magnesium-silicate",)}
 
 
-def _number(answer):
-    try:
-        a = float(answer)
-    except (TypeError, ValueError):
-        return None
-    return a if math.isfinite(a) else None
-
-
-def _near(a: float, b: float, rel: float = 0.01) -> bool:
-    return b != 0 and abs(a - b) <= abs(b) * rel
 
 
 def check_02_1(answer) -> Check:
@@ -532,10 +522,10 @@ def check_02_1(answer) -> Check:
     ml = frac * e["volume_l"] * 1000
     if not_answered(answer):
         return Check(False, "no answer yet: set answer_1 to the ethanol volume in ml.")
-    a = _number(answer)
+    a = as_number(answer)
     if a is None:
         return check_number(answer, ml, what="the ethanol volume", unit="ml")
-    if _near(a, ml):
+    if near(a, ml):
         return Check(True, f"E = {frac:.4f} (v/v) at {e['temp_c']:g} °C, so {a:.1f} ml ethanol + "
                            f"{e['volume_l'] * 1000 - ml:.0f} ml water for {e['volume_l']:g} l.")
     wrong = [
@@ -550,9 +540,9 @@ def check_02_1(answer) -> Check:
         (ml / 10, "a factor 10 low: the thesis's '7.2 ml for 7.2 %' slip (SPEC item 5); E x 750 ml."),
         (e["volume_l"] * 1000 - ml, "that is the water; the question asks for the ethanol."),
     ]
-    for value, why in wrong:
-        if _near(a, value):
-            return Check(False, f"{a:.4g}: " + why)
+    why = first_mistake(a, wrong)
+    if why:
+        return Check(False, f"{a:.4g}: " + why)
     return check_number(a, ml, what="the ethanol volume", unit="ml",
                         hint="E = ethanol.fraction_for_speed(1550, 22); ethanol = E x 750 ml.")
 
@@ -568,10 +558,10 @@ def check_02_2(answer) -> Check:
     expected = e["agar_g"] * v / e["base_volume_l"]
     if not_answered(answer):
         return Check(False, "no answer yet: set answer_2 to the grams of agar.")
-    a = _number(answer)
+    a = as_number(answer)
     if a is None:
         return check_number(answer, expected, what="the agar", unit="g")
-    if _near(a, expected):
+    if near(a, expected):
         return Check(True, f"V = π (5 cm)² × 15 cm = {v:.4f} l; 20 g per 2 l → {a:.2f} g agar "
                            f"(recipes.get('agar-gelatin').scale({v:.4f})).")
     v_r = math.pi * e["diameter_cm"] ** 2 * e["height_cm"] / 1000
@@ -585,9 +575,9 @@ def check_02_2(answer) -> Check:
         (e["agar_g"] * v * 1000 / e["base_volume_l"], "you scaled by cm³ as if they were litres: "
                                                       "1178 cm³ = 1.178 l."),
     ]
-    for value, why in wrong:
-        if _near(a, value):
-            return Check(False, f"{a:.4g} g: " + why)
+    why = first_mistake(a, wrong)
+    if why:
+        return Check(False, f"{a:.4g} g: " + why)
     return check_number(a, expected, what="the agar", unit="g",
                         hint="Mould volume V = π r² h in litres; agar = 20 g × V / 2 l.")
 
