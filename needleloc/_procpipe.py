@@ -173,11 +173,19 @@ def send(ring: _Ring, kind: bytes, obj, min_bytes: int, stop, poll_s: float) -> 
     return True
 
 
-def recv(ring: _Ring, stop, poll_s: float, copy: bool = False, alive=None):
-    """Next ``(kind, obj)`` from ``ring``; ``None`` if stopped (or ``alive()`` turned false)."""
+STALLED = object()     # recv: nothing arrived before the deadline
+
+
+def recv(ring: _Ring, stop, poll_s: float, copy: bool = False, alive=None, deadline=None):
+    """Next ``(kind, obj)`` from ``ring``; ``None`` if stopped (or ``alive()`` turned false).
+
+    :data:`STALLED` when ``deadline`` (``time.monotonic()``) passes first.
+    """
     while not ring.recv_conn.poll(poll_s):
         if stop.is_set() or (alive is not None and not alive()):
             return None
+        if deadline is not None and time.monotonic() > deadline:
+            return STALLED
     data = ring.recv_conn.recv_bytes()
     slot = ring.slot(ring.recv_seq)
     ring.recv_seq += 1

@@ -412,7 +412,7 @@ def _run_pipeline_bench(frames, args) -> dict:
 
     from needleloc import _procpipe
     from needleloc.locate import localizer_stages
-    from needleloc.pipeline import (Pipeline, ProcessPipeline, frame_parallel_ms, pack_bins,
+    from needleloc.pipeline import (frame_parallel_ms, localizer_pipeline, pack_bins,
                                     run_sequential, summarize)
 
     stages = localizer_stages(args.pixel_mm)
@@ -458,12 +458,7 @@ def _run_pipeline_bench(frames, args) -> dict:
                 bins = pack_bins(means, args.bins)
             cv2.setNumThreads(1)
             for b in backends:
-                if b == "process":
-                    p = ProcessPipeline(stages, bins, queue_size=2, worker_init=one_thread,
-                                        result_keys=("result",))
-                else:
-                    p = Pipeline(stages, bins, queue_size=2, worker_init=one_thread)
-                with p:
+                with localizer_pipeline(stages, bins, b) as p:
                     rp = list(p.map(imgs))
                 pipe[b].append(p.stats.steady_ms)
                 if b == backends[0]:

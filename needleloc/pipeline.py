@@ -98,6 +98,7 @@ __all__ = [
     "Pipeline",
     "ProcessPipeline",
     "frame_parallel_ms",
+    "localizer_pipeline",
     "summarize",
     "detach_thread_local",
     "TABLE3_STAGES_MS",
@@ -565,6 +566,11 @@ class ProcessPipeline:
         process, before ``worker_init`` (default 1: one bin, one core; it also
         keeps the worker off the thread pool the parent had before the fork).
         ``None`` leaves OpenCV alone.
+    stall_timeout_s : float or None
+        If no result arrives for this long (s) while the workers are alive,
+        the run stops with a ``RuntimeError`` instead of waiting forever (a
+        worker that deadlocked, e.g. on a lock some other thread of the
+        caller held at the fork). ``None``: wait forever.
 
     Notes
     -----
@@ -579,7 +585,7 @@ class ProcessPipeline:
     def __init__(self, stages: Sequence[Stage], bins, queue_size: int = 2, *,
                  worker_init: Callable[[], None] | None = None, poll_s: float = 0.05,
                  slot_mb: float = 16.0, min_shared_bytes: int = 65536, result_keys=None,
-                 opencv_threads: int | None = 1):
+                 opencv_threads: int | None = 1, stall_timeout_s: float | None = 120.0):
         from needleloc import _procpipe
 
         self._pp = _procpipe
@@ -597,6 +603,9 @@ class ProcessPipeline:
         self.slot_bytes = int(float(slot_mb) * 2**20)
         self.min_shared_bytes = int(min_shared_bytes)
         self.result_keys = None if result_keys is None else frozenset(result_keys)
+        if stall_timeout_s is not None and not (float(stall_timeout_s) > 0):
+            raise ValueError("stall_timeout_s must be None or > 0 (s)")
+        self.stall_timeout_s = None if stall_timeout_s is None else float(stall_timeout_s)
         self.stats: RunStats | None = None
         self._procs: list = []
         self._threads: list[threading.Thread] = []
@@ -658,8 +667,16 @@ class ProcessPipeline:
             def alive():
                 return all(p.exitcode in (None, 0) for p in procs)
 
+            stall = self.stall_timeout_s
             while True:
-                got = pp.recv(rings[-1], stop, self.poll_s, copy=True, alive=alive)
+                deadline = None if stall is None else time.monotonic() + stall
+                got = pp.recv(rings[-1], stop, self.poll_s, copy=True, alive=alive, deadline=deadline)
+                if got is pp.STALLED:
+                    for pr in procs:           # a stuck worker would not see the stop event
+                        pr.terminate()
+                    raise RuntimeError(f"pipeline stalled: no result for {stall:g} s after frame "
+                                       f"{len(results) - 1} (workers alive: "
+                                       f"{[p.name for p in procs if p.is_alive()]}); stopped")
                 if got is None:
                     dead = [(p.name, p.exitcode) for p in procs if p.exitcode not in (None, 0)]
                     if dead:
@@ -712,8 +729,24 @@ class ProcessPipeline:
         return False
 
 
+def localizer_pipeline(stages: Sequence[Stage], bins, backend: str = "process", *, queue_size: int = 2):
+    """A pipeline of the localizer's ``stages`` in ``bins``, one ``backend`` worker per bin.
+
+    ``backend="process"``: :class:`ProcessPipeline` (only the ``result`` key
+    comes back); ``"thread"``: :class:`Pipeline`. OpenCV runs one thread per
+    worker in both (the bench's setting: one bin, one core).
+    """
+    if backend == "process":
+        return ProcessPipeline(stages, bins, queue_size, result_keys=("result",), opencv_threads=1)
+    if backend == "thread":
+        import cv2
+
+        return Pipeline(stages, bins, queue_size, worker_init=lambda: cv2.setNumThreads(1))
+    raise ValueError(f"backend must be 'process' or 'thread', got {backend!r}")
+
+
 def frame_parallel_ms(frames: Sequence, stages: Sequence[Stage], n_workers: int, *,
-                      worker_init: Callable[[], None] | None = None) -> float:
+                      worker_init: Callable[[], None] | None = None, timeout_s: float = 300.0) -> float:
     """Wall time per frame (ms) of ``n_workers`` processes each running all stages on its share.
 
     Worker ``j`` runs :func:`run_sequential` on ``frames[j::n_workers]``; no data
@@ -722,7 +755,8 @@ def frame_parallel_ms(frames: Sequence, stages: Sequence[Stage], n_workers: int,
     frames); it measures what the machine allows: the throughput of
     ``n_workers`` cores on this workload, the ceiling that a pipeline of
     ``n_workers`` perfectly balanced bins could reach. ``needleloc bench``
-    prints it beside the pipelined runs.
+    prints it beside the pipelined runs. Workers still running after
+    ``timeout_s`` are terminated and a ``RuntimeError`` is raised.
     """
     from needleloc._procpipe import fork_context
 
@@ -746,8 +780,15 @@ def frame_parallel_ms(frames: Sequence, stages: Sequence[Stage], n_workers: int,
     with opencv_quiet():
         for pr in procs:
             pr.start()
+    deadline = time.monotonic() + timeout_s
     for pr in procs:
-        pr.join()
+        pr.join(max(deadline - time.monotonic(), 0.0))
+    hung = [pr for pr in procs if pr.is_alive()]
+    for pr in hung:
+        pr.terminate()
+        pr.join(1.0)
+    if hung:
+        raise RuntimeError(f"frame-parallel workers still running after {timeout_s:g} s: stopped")
     wall = (time.perf_counter() - t0) * 1e3
     bad = [pr.exitcode for pr in procs if pr.exitcode != 0]
     if bad:

@@ -281,3 +281,41 @@ def test_fork_after_opencv_used_its_thread_pool():
     """)
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert r.returncode == 0 and r.stdout.strip() == "ok", r.stderr
+
+
+def test_localizer_pipeline_backends():
+    st = chain_stages()
+    p = pl.localizer_pipeline(st, [[0, 1], [2, 3]], "process")
+    assert isinstance(p, ProcessPipeline) and p.result_keys == frozenset({"result"})
+    with p:
+        assert [r.value for r in p.run(range(3))] == [(i, (3 * i + 1) ** 2 - 7) for i in range(3)]
+    t = pl.localizer_pipeline(st, 2, "thread")
+    assert isinstance(t, pl.Pipeline)
+    with t:
+        assert [r.value for r in t.run(range(3))] == [(i, (3 * i + 1) ** 2 - 7) for i in range(3)]
+    with pytest.raises(ValueError, match="backend"):
+        pl.localizer_pipeline(st, 2, "gpu")
+
+
+def test_stalled_worker_is_reported_not_waited_for():
+    def stuck(c):
+        if c["index"] == 2:
+            time.sleep(30)                  # a deadlocked worker, as far as the caller can tell
+        c["result"] = c["index"]
+
+    got = []
+    t0 = time.monotonic()
+    with pytest.raises(RuntimeError, match="stalled"):
+        with ProcessPipeline([Stage("s", stuck)], 1, stall_timeout_s=0.5, poll_s=0.02) as p:
+            for r in p.map(range(5)):
+                got.append(r.value)
+    assert got == [0, 1] and time.monotonic() - t0 < 15
+    assert _no_children()
+    with pytest.raises(ValueError, match="stall_timeout_s"):
+        ProcessPipeline([Stage("s", stuck)], 1, stall_timeout_s=0)
+
+
+def test_frame_parallel_timeout():
+    with pytest.raises(RuntimeError, match="still running"):
+        frame_parallel_ms([0, 1], [Stage("s", lambda c: time.sleep(30))], 2, timeout_s=0.5)
+    assert _no_children()

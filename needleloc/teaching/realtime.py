@@ -466,8 +466,8 @@ def time_runs(frames, *, k: int = 2, repeats: int = 3, pixel_mm: float = 0.06,
 
     import cv2
 
-    from needleloc.pipeline import (Pipeline, ProcessPipeline, bin_times, localizer_stages,
-                                    pack_bins, run_sequential, summarize)
+    from needleloc.pipeline import (bin_times, localizer_pipeline, localizer_stages, pack_bins,
+                                    run_sequential, summarize)
 
     frames = list(frames)
     if not frames:
@@ -478,9 +478,6 @@ def time_runs(frames, *, k: int = 2, repeats: int = 3, pixel_mm: float = 0.06,
     stages = localizer_stages(pixel_mm)
     names = [s.name for s in stages]
     nt = cv2.getNumThreads()
-
-    def one_thread():
-        cv2.setNumThreads(1)
 
     runs = {"sequential": []}
     label = {"thread": "pipeline (threads)", "process": "pipeline (processes)"}
@@ -497,12 +494,7 @@ def time_runs(frames, *, k: int = 2, repeats: int = 3, pixel_mm: float = 0.06,
             seq = list(run_sequential(frames, stages))
             runs["sequential"].append(summarize(seq, t_begin=t0))
             for b in backends:
-                if b == "process":
-                    p = ProcessPipeline(stages, bins, queue_size=2, worker_init=one_thread,
-                                        result_keys=("result",))
-                else:
-                    p = Pipeline(stages, bins, queue_size=2, worker_init=one_thread)
-                with p:
+                with localizer_pipeline(stages, bins, b) as p:
                     out = p.run(frames)
                 runs[label[b]].append(p.stats)
                 identical &= len(out) == len(seq) and all(
