@@ -32,6 +32,7 @@ import csv
 import io
 import json
 import shutil
+import subprocess
 import sys
 import tempfile
 import time
@@ -221,7 +222,9 @@ def run_notebooks(out_dir: Path, nb_dir: Path = NOTEBOOKS, *, pattern: str = "[0
                 nb = nbformat.read(copy, as_version=4)
                 client = NotebookClient(nb, timeout=timeout, kernel_name=kernel_name,
                                         resources={"metadata": {"path": tmp}})
-                client.execute()
+                # the kernel's own log (e.g. ipykernel's "running over TCP" warning) is not the
+                # notebook's output: errors still arrive as cell outputs and fail the notebook
+                client.execute(stderr=subprocess.DEVNULL)
             rec["ok"] = True
         except Exception as exc:   # a failing notebook is reported, the others go on
             msg = str(exc).strip().splitlines()
