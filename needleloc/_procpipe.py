@@ -200,8 +200,10 @@ def release(ring: _Ring) -> None:
 
 
 def worker_main(b, stages, ring_in, ring_out, stop, min_bytes, poll_s, worker_init, keep_keys,
-                run_stages, is_first, is_last) -> None:
+                run_stages, is_first, is_last, dumps=None) -> None:
     """Body of the process of bin ``b``."""
+    if dumps is not None:
+        dumps.arm(b)
     try:
         if worker_init is not None:
             worker_init()
@@ -238,6 +240,52 @@ def worker_main(b, stages, ring_in, ring_out, stop, min_bytes, poll_s, worker_in
         except Exception:  # noqa: BLE001
             pass
         raise
+
+
+class StackDumps:
+    """Ask stuck worker processes for their Python stacks (``faulthandler`` on SIGUSR1).
+
+    ``arm(j)`` in worker ``j`` (after the fork) registers the handler, writing to
+    a file of a temporary folder; ``collect(procs)`` in the parent signals the
+    live ones, waits a moment and returns their stacks as text; ``cleanup()``
+    removes the folder.
+    """
+
+    def __init__(self):
+        import tempfile
+
+        self.dir = tempfile.mkdtemp(prefix="needleloc_stacks_")
+
+    def arm(self, j: int) -> None:
+        import faulthandler
+        import os
+        import signal
+
+        faulthandler.register(signal.SIGUSR1, file=open(os.path.join(self.dir, f"{j}.txt"), "w"),
+                              all_threads=True)
+
+    def collect(self, procs, wait_s: float = 0.5) -> str:
+        import os
+        import signal
+
+        live = [(j, p) for j, p in enumerate(procs) if p.is_alive()]
+        for _, p in live:
+            with contextlib.suppress(OSError):
+                os.kill(p.pid, signal.SIGUSR1)
+        if not live:
+            return ""
+        time.sleep(wait_s)
+        out = []
+        for j, p in live:
+            with contextlib.suppress(OSError):
+                with open(os.path.join(self.dir, f"{j}.txt")) as f:
+                    out.append(f"{p.name}:\n{f.read().strip()}")
+        return "\n".join(out)
+
+    def cleanup(self) -> None:
+        import shutil
+
+        shutil.rmtree(self.dir, ignore_errors=True)
 
 
 def fork_context():

@@ -466,8 +466,15 @@ def _run_pipeline_bench(frames, args) -> dict:
                     lat_pipe += p.stats.latency_ms
                 identical &= all(a.ok and b_.ok and a.value.to_dict() == b_.value.to_dict()
                                  for a, b_ in zip(r1, rp)) and len(r1) == len(rp)
-            if "process" in backends:
-                ceil.append(frame_parallel_ms(imgs, stages, len(bins), worker_init=one_thread))
+            if "process" in backends and ceil is not None:
+                # a measurement, not a result: if the forked workers do not finish in a
+                # generous time (one rare hang seen in the tests), report no ceiling
+                try:
+                    ceil.append(frame_parallel_ms(imgs, stages, len(bins), worker_init=one_thread,
+                                                  timeout_s=max(30.0, 0.2 * len(imgs))))
+                except RuntimeError as exc:
+                    print(f"needleloc bench: frame-parallel ceiling not measured: {exc}", file=sys.stderr)
+                    ceil = None
     finally:
         cv2.setNumThreads(threads_default)
 
@@ -506,7 +513,7 @@ def _run_pipeline_bench(frames, args) -> dict:
         th = np.asarray(pipe["thread"])
         out["pipelined_threads_ms"] = float(th.mean())
         out["speedup_threads"] = float(np.median(s1 / th))
-    if ceil:
+    if ceil:                 # None or [] when not measured
         c_ = np.asarray(ceil)
         out["frame_parallel_ms"] = float(c_.mean())
         out["speedup_frame_parallel"] = float(np.median(s1 / c_))

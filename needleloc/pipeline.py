@@ -76,9 +76,11 @@ skipped and the stream goes on with the next frame.
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import math
 import queue
+import shutil
 import threading
 import time
 import traceback as _tb
@@ -645,12 +647,13 @@ class ProcessPipeline:
         self._rings = rings = [pp._Ring(self._mp, self.queue_size + 1, self.slot_bytes)
                                for _ in range(nb + 1)]
         self._procs = []
+        self._dumps = dumps = pp.StackDumps()
         for b in range(nb):
             pr = self._mp.Process(
                 target=pp.worker_main, name=f"pipeline-bin{b}", daemon=True,
                 args=(b, [self.stages[i] for i in self.bins[b]], rings[b], rings[b + 1], stop,
                       self.min_shared_bytes, self.poll_s, self.worker_init, self.result_keys,
-                      _run_stages, b == 0, b == nb - 1))
+                      _run_stages, b == 0, b == nb - 1, dumps))
             self._procs.append(pr)
         t0 = time.perf_counter()
         results = []
@@ -672,11 +675,13 @@ class ProcessPipeline:
                 deadline = None if stall is None else time.monotonic() + stall
                 got = pp.recv(rings[-1], stop, self.poll_s, copy=True, alive=alive, deadline=deadline)
                 if got is pp.STALLED:
+                    alive_names = [p.name for p in procs if p.is_alive()]
+                    stacks = dumps.collect(procs)
                     for pr in procs:           # a stuck worker would not see the stop event
                         pr.terminate()
                     raise RuntimeError(f"pipeline stalled: no result for {stall:g} s after frame "
-                                       f"{len(results) - 1} (workers alive: "
-                                       f"{[p.name for p in procs if p.is_alive()]}); stopped")
+                                       f"{len(results) - 1} (workers alive: {alive_names}); "
+                                       f"stopped\n{stacks}")
                 if got is None:
                     dead = [(p.name, p.exitcode) for p in procs if p.exitcode not in (None, 0)]
                     if dead:
@@ -717,6 +722,9 @@ class ProcessPipeline:
         for r in self._rings:
             for c in (r.recv_conn, r.send_conn):
                 c.close()
+        if getattr(self, "_dumps", None) is not None:
+            self._dumps.cleanup()
+            self._dumps = None
         self._procs, self._threads, self._rings = [], [], []
         with self._lock:
             self._active = False
@@ -767,13 +775,19 @@ def frame_parallel_ms(frames: Sequence, stages: Sequence[Stage], n_workers: int,
         raise ValueError("frames is empty")
     mp_ctx = fork_context()
 
+    from needleloc._procpipe import StackDumps
+
+    dumps = StackDumps()
+
     def work(j):
+        dumps.arm(j)     # on a timeout the parent asks for this worker's stack before stopping it
         if worker_init is not None:
             worker_init()
         for _ in run_sequential(frames[j::n_workers], stages):
             pass
 
-    procs = [mp_ctx.Process(target=work, args=(j,), daemon=True) for j in range(int(n_workers))]
+    procs = [mp_ctx.Process(target=work, args=(j,), daemon=True, name=f"frame-parallel-{j}")
+             for j in range(int(n_workers))]
     from needleloc._procpipe import opencv_quiet
 
     t0 = time.perf_counter()
@@ -784,11 +798,13 @@ def frame_parallel_ms(frames: Sequence, stages: Sequence[Stage], n_workers: int,
     for pr in procs:
         pr.join(max(deadline - time.monotonic(), 0.0))
     hung = [pr for pr in procs if pr.is_alive()]
+    stacks = dumps.collect(procs) if hung else ""
     for pr in hung:
         pr.terminate()
         pr.join(1.0)
+    dumps.cleanup()
     if hung:
-        raise RuntimeError(f"frame-parallel workers still running after {timeout_s:g} s: stopped")
+        raise RuntimeError(f"frame-parallel workers still running after {timeout_s:g} s: stopped\n{stacks}")
     wall = (time.perf_counter() - t0) * 1e3
     bad = [pr.exitcode for pr in procs if pr.exitcode != 0]
     if bad:

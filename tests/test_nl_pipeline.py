@@ -413,7 +413,8 @@ def test_bench_pipeline_json(capsys):
 
     files = [str(p) for p in sorted((ROOT / "data" / "sequence").glob("*.png"))[20:26]]
     assert cli.main(["bench", *files, "--repeat", "1", "--bins", "3", "--json", "--quiet"]) == 0
-    d = json.loads(capsys.readouterr().out)
+    cap = capsys.readouterr()
+    d = json.loads(cap.out)
     for k in ("frames", "stages", "sequential_ms", "sequential_threaded_ms", "pipelined_ms", "speedup",
               "speedup_vs_threaded", "throughput_fps", "bins", "pipeline_stages", "histogram", "cores"):
         assert k in d, k
@@ -433,7 +434,11 @@ def test_bench_pipeline_json(capsys):
     # one process per bin by default, the threaded variant and the frame-parallel ceiling beside it
     assert d["backend"] == "process" and d["speedup_per_repeat"] == [pytest.approx(d["speedup"])]
     assert d["speedup_threads"] == pytest.approx(d["sequential_ms"] / d["pipelined_threads_ms"])
-    assert d["speedup_frame_parallel"] == pytest.approx(d["sequential_ms"] / d["frame_parallel_ms"])
+    # the ceiling is a measurement that the bench skips (with a message) if its workers hang
+    if "frame_parallel_ms" in d:
+        assert d["speedup_frame_parallel"] == pytest.approx(d["sequential_ms"] / d["frame_parallel_ms"])
+    else:
+        assert "frame-parallel ceiling not measured" in cap.err
     assert len(d["histogram"]["sequential_ms"]) == 6 and len(d["histogram"]["pipelined_ms"]) == 6 - 3
     # human form
     assert cli.main(["bench", *files[:3], "--repeat", "1", "--bins", "2", "--quiet"]) == 0

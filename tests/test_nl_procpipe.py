@@ -297,25 +297,34 @@ def test_localizer_pipeline_backends():
         pl.localizer_pipeline(st, 2, "gpu")
 
 
-def test_stalled_worker_is_reported_not_waited_for():
-    def stuck(c):
-        if c["index"] == 2:
-            time.sleep(30)                  # a deadlocked worker, as far as the caller can tell
-        c["result"] = c["index"]
+def stuck_stage(c):
+    if c["index"] == 2:
+        time.sleep(30)                      # a deadlocked worker, as far as the caller can tell
+    c["result"] = c["index"]
 
+
+def test_stalled_worker_is_reported_not_waited_for():
+    stuck = stuck_stage
     got = []
     t0 = time.monotonic()
-    with pytest.raises(RuntimeError, match="stalled"):
+    with pytest.raises(RuntimeError, match="stalled") as ei:
         with ProcessPipeline([Stage("s", stuck)], 1, stall_timeout_s=0.5, poll_s=0.02) as p:
             for r in p.map(range(5)):
                 got.append(r.value)
     assert got == [0, 1] and time.monotonic() - t0 < 15
+    assert "pipeline-bin0:" in str(ei.value) and "stuck_stage" in str(ei.value)   # its stack
     assert _no_children()
     with pytest.raises(ValueError, match="stall_timeout_s"):
         ProcessPipeline([Stage("s", stuck)], 1, stall_timeout_s=0)
 
 
-def test_frame_parallel_timeout():
-    with pytest.raises(RuntimeError, match="still running"):
-        frame_parallel_ms([0, 1], [Stage("s", lambda c: time.sleep(30))], 2, timeout_s=0.5)
+def sleepy_stage(c):
+    time.sleep(30)
+
+
+def test_frame_parallel_timeout_reports_the_stuck_stacks():
+    with pytest.raises(RuntimeError, match="still running") as ei:
+        frame_parallel_ms([0, 1], [Stage("s", sleepy_stage)], 2, timeout_s=0.5)
+    msg = str(ei.value)
+    assert "frame-parallel-0:" in msg and "frame-parallel-1:" in msg and "sleepy_stage" in msg
     assert _no_children()
