@@ -360,7 +360,34 @@ def _stages_and_bins(stages, bins, queue_size):
     return stages, validate_bins(bins, n)
 
 
-class Pipeline:
+class _Runner:
+    """What both pipelines share: ``run``, the ``with`` block, one ``map()`` at a time."""
+
+    _active = False
+
+    def _begin(self) -> None:
+        with self._lock:
+            if self._active:
+                raise RuntimeError(f"this {type(self).__name__} is already running; one map() at a time")
+            self._active = True
+
+    def _end(self) -> None:
+        with self._lock:
+            self._active = False
+
+    def run(self, frames: Iterable) -> list[FrameResult]:
+        """``list(self.map(frames))``."""
+        return list(self.map(frames))
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+        return False
+
+
+class Pipeline(_Runner):
     """Bin-packed pipeline: one worker thread per bin, bounded queues between bins.
 
     Parameters
@@ -404,7 +431,6 @@ class Pipeline:
         self.stats: RunStats | None = None
         self._threads: list[threading.Thread] = []
         self._stop = threading.Event()
-        self._active = False
         self._lock = threading.Lock()
 
     # ---- blocking helpers that notice close()
@@ -476,10 +502,7 @@ class Pipeline:
         consumed in a feeder thread. An exception raised by the input iterator
         is re-raised here after the results before it.
         """
-        with self._lock:
-            if self._active:
-                raise RuntimeError("this Pipeline is already running; one map() at a time")
-            self._active = True
+        self._begin()
         self._stop = stop = threading.Event()
         self.stats = None
         nb = len(self.bins)
@@ -509,10 +532,6 @@ class Pipeline:
         finally:
             self.close()
 
-    def run(self, frames: Iterable) -> list[FrameResult]:
-        """``list(self.map(frames))``."""
-        return list(self.map(frames))
-
     def close(self, timeout_s: float = 10.0) -> None:
         """Stop the input, drop the frames in flight and join the threads.
 
@@ -526,18 +545,10 @@ class Pipeline:
             if th is not me and th.ident is not None:
                 th.join(max(deadline - time.monotonic(), 0.0))
         self._threads = [th for th in self._threads if th.is_alive()]
-        with self._lock:
-            self._active = False
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        self.close()
-        return False
+        self._end()
 
 
-class ProcessPipeline:
+class ProcessPipeline(_Runner):
     """Bin-packed pipeline with one worker *process* per bin (no shared interpreter lock).
 
     Same use, results and error handling as :class:`Pipeline`; the bins run in
@@ -613,7 +624,6 @@ class ProcessPipeline:
         self._threads: list[threading.Thread] = []
         self._rings: list = []
         self._stop = None
-        self._active = False
         self._lock = threading.Lock()
 
     def _feeder(self, frames, ring, stop):
@@ -637,10 +647,7 @@ class ProcessPipeline:
     def map(self, frames: Iterable) -> Iterator[FrameResult]:
         """Process ``frames`` through the bins' processes; yield the results in frame order."""
         pp = self._pp
-        with self._lock:
-            if self._active:
-                raise RuntimeError("this ProcessPipeline is already running; one map() at a time")
-            self._active = True
+        self._begin()
         nb = len(self.bins)
         self._stop = stop = self._mp.Event()
         self.stats = None
@@ -700,10 +707,6 @@ class ProcessPipeline:
         finally:
             self.close()
 
-    def run(self, frames: Iterable) -> list[FrameResult]:
-        """``list(self.map(frames))``."""
-        return list(self.map(frames))
-
     def close(self, timeout_s: float = 10.0) -> None:
         """Stop the input, drop the frames in flight, join (or terminate) the worker processes."""
         if self._stop is not None:
@@ -726,15 +729,7 @@ class ProcessPipeline:
             self._dumps.cleanup()
             self._dumps = None
         self._procs, self._threads, self._rings = [], [], []
-        with self._lock:
-            self._active = False
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        self.close()
-        return False
+        self._end()
 
 
 def localizer_pipeline(stages: Sequence[Stage], bins, backend: str = "process", *, queue_size: int = 2):

@@ -701,20 +701,20 @@ def check_07_2(answer) -> Check:
 
 
 _EX3 = {
-    "A": "No: the gate only rejects measurements that disagree with the prediction; before the first "
+    "A": "the gate only rejects measurements that disagree with the prediction; before the first "
          "detection there is no prediction, and 15 frames without any estimate means no detection at all.",
-    "B": "Right: the single-frame localizer has to tell a line from speckle streaks with no prior, "
+    "B": "the single-frame localizer has to tell a line from speckle streaks with no prior, "
          "and a short shaft (early in the insertion, or the short shafts of the stress test) gives "
          "too little line to stand out; the difference to the first frame removes the still speckle, "
          "so even a few mm of shaft show up.",
-    "C": "No: the angle sweep shows the localizer still finds needles at 2-5 deg; the sequence's "
+    "C": "the angle sweep shows the localizer still finds needles at 2-5 deg; the sequence's "
          "needle is at 35 deg anyway.",
-    "D": "No: the entropy-tuned threshold is applied to the Gabor output along a found line; the frames "
+    "D": "the entropy-tuned threshold is applied to the Gabor output along a found line; the frames "
          "are missed before that, and long shafts in the same dense speckle are found.",
 }
 
 
 def check_07_3(answer) -> Check:
     """Exercise 3 (multiple choice A-D): why short shafts are missed and ``measure="locate"`` tracks worse."""
-    why_not = {k: v.removeprefix("No: ") for k, v in _EX3.items() if k != "B"}
-    return check_choice(answer, "B", why_not, _EX3["B"].removeprefix("Right: "), name="answer_3")
+    why_not = {k: v for k, v in _EX3.items() if k != "B"}
+    return check_choice(answer, "B", why_not, _EX3["B"], name="answer_3")

@@ -28,7 +28,7 @@ import base64
 import hashlib
 import io
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, Callable
 
 import numpy as np
@@ -231,7 +231,6 @@ class Explorer:
     last_signature: str = ""
     calls: int = 0
     dpi: float = 80.0
-    _observers: list = field(default_factory=list, repr=False)
 
     def __post_init__(self):
         import ipywidgets as w
