@@ -15,11 +15,7 @@ from typing import Iterable
 import numpy as np
 
 
-class ValidityWarning(UserWarning):
-    """An input lies outside the range over which a model was fitted.
-
-    The result is an extrapolation; it is returned, but may be inaccurate.
-    """
+from phantomkit._warnings import PlausibilityWarning, ValidityWarning  # noqa: F401  (re-exported)
 
 
 def as_array(value, name: str, unit: str = "") -> np.ndarray:
@@ -41,6 +37,7 @@ def as_array(value, name: str, unit: str = "") -> np.ndarray:
     """
     if isinstance(value, (str, bytes)) or value is None:
         raise TypeError(f"{name} must be a number{_unit(unit)}, got {value!r}")
+    _warn_bool(value, name, unit)
     try:
         arr = np.asarray(value, dtype=float)
     except (TypeError, ValueError):
@@ -50,6 +47,41 @@ def as_array(value, name: str, unit: str = "") -> np.ndarray:
     if not np.all(np.isfinite(arr)):
         raise ValueError(f"{name} must be finite{_unit(unit)}, got {value!r}")
     return arr
+
+
+def _warn_bool(value, name: str, unit: str) -> None:
+    """A bool where a number is expected: numpy reads True as 1, almost surely a slip."""
+    is_bool = isinstance(value, (bool, np.bool_))
+    if not is_bool and not isinstance(value, (int, float, complex, np.number)):
+        try:
+            is_bool = np.asarray(value).dtype == np.bool_
+        except Exception:  # noqa: BLE001 - not array-like; as_array reports it
+            is_bool = False
+    if is_bool:
+        warnings.warn(
+            f"{name} is a bool ({value!r}); it is taken as {np.asarray(value, dtype=float).tolist()!r}"
+            f"{_unit(unit)}. Give a number{_unit(unit)}; a bool here is almost certainly a mistake",
+            PlausibilityWarning, stacklevel=4)
+
+
+def warn_implausible(message: str, stacklevel: int = 3) -> None:
+    """Emit :class:`PlausibilityWarning` with ``message`` (which names the input)."""
+    warnings.warn(message, PlausibilityWarning, stacklevel=stacklevel)
+
+
+def warn_unless_within(value, name: str, lo: float, hi: float, unit: str, why: str,
+                       stacklevel: int = 4) -> None:
+    """:class:`PlausibilityWarning` if any of ``value`` lies outside [lo, hi].
+
+    ``why`` completes the message: what the value probably is instead
+    (``"was it given in mm?"``).
+    """
+    arr = np.asarray(value, dtype=float)
+    outside = (arr < lo) | (arr > hi)
+    if np.any(outside):
+        shown = arr if arr.ndim == 0 else arr[outside]
+        warnings.warn(f"{name} = {_show(shown)} {unit} is outside the plausible range [{lo:g}, {hi:g}] {unit}; "
+                      f"{why}", PlausibilityWarning, stacklevel=stacklevel)
 
 
 def positive(value, name: str, unit: str = "") -> np.ndarray:

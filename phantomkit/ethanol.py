@@ -39,12 +39,18 @@ so it equals pure water at E = 0 by construction. At 25 C it gives
 
 Fraction basis. The thesis never says whether E is a volume or a mass
 fraction; it turns E directly into millilitres ("7.2 % ... ml ethanol"), so
-this module treats E as the **volume fraction of the unmixed liquids** (v/v;
+the models take E as the **volume fraction of the unmixed liquids** (v/v;
 the alcohol content of beverages is conventionally stated in % vol, e.g.
 wein-plus glossary, "volume percent"). I could not
 retrieve the original paper [36] through the project's search tool to
 confirm the basis, the concentration range or the temperature range it was
-fitted over. (The same authors' companion study of liquids under thermal
+fitted over. Every function that takes or returns a fraction also accepts
+``basis="mass"``: the mass fraction is converted to and from the volume
+fraction with the densities of the two unmixed liquids *at the mixture's
+temperature* (:func:`mass_to_volume_fraction`, :func:`volume_to_mass_fraction`;
+water from :func:`phantomkit.water.density`, ethanol from
+:func:`ethanol_density`), so the same mixture has the same speed on either
+basis. (The same authors' companion study of liquids under thermal
 cycling, Koc & Vatandas, Food Res. Int. 39, 1076-1083, 2006, worked at
 1.0 MHz through-transmission between 5 and 50 C.)
 
@@ -84,7 +90,6 @@ from scipy.optimize import brentq
 from phantomkit import water
 from phantomkit._validate import (
     ValidityWarning,
-    as_array,
     choice,
     in_range,
     positive,
@@ -103,6 +108,8 @@ __all__ = [
     "peak_fraction",
     "fraction_for_speed",
     "ethanol_density",
+    "volume_to_mass_fraction",
+    "mass_to_volume_fraction",
     "Mix",
     "mix",
 ]
@@ -199,14 +206,15 @@ def _speed(e, t, key, water_model):
     return cw + _excess(e, t)
 
 
-def sound_speed(ethanol_fraction, temp_c, model: str = "corrected", water_model: str = "marczak"):
+def sound_speed(ethanol_fraction, temp_c, model: str = "corrected", water_model: str = "marczak", *,
+                basis: str = "volume"):
     """Speed of sound in a water-ethanol mixture (thesis eq. 7), in m/s.
 
     Parameters
     ----------
     ethanol_fraction : float or array_like
-        Ethanol volume fraction E of the unmixed liquids, in [0, 1] (0.072
-        for "7.2 %"). See the module notes on the fraction basis.
+        Ethanol fraction E of the unmixed liquids, in [0, 1] (0.072 for
+        "7.2 %"), on ``basis``. See the module notes on the fraction basis.
     temp_c : float or array_like
         Mixture temperature in C (0-100). Broadcast against
         ``ethanol_fraction``.
@@ -217,6 +225,11 @@ def sound_speed(ethanol_fraction, temp_c, model: str = "corrected", water_model:
     water_model : str, optional
         Pure-water model for ``"corrected"``, see
         :func:`phantomkit.water.sound_speed` (default ``"marczak"``).
+    basis : {"volume", "mass"}, optional
+        What ``ethanol_fraction`` is a fraction of (keyword only). The
+        models are written in the volume fraction; a mass fraction is first
+        converted with :func:`mass_to_volume_fraction` at ``temp_c``
+        (0.1 by mass at 25 C is 0.1237 by volume: 1559.2 m/s).
 
     Returns
     -------
@@ -237,10 +250,14 @@ def sound_speed(ethanol_fraction, temp_c, model: str = "corrected", water_model:
         ``temp_c`` outside ``VALID_TEMP_C`` = (15, 35) C.
     """
     key = choice(model, "model", MODELS)
+    b = choice(basis, "basis", BASES)
     e = _fraction(ethanol_fraction)
     t = water._temperature(temp_c)
     e, t = np.broadcast_arrays(e, t)
-    warn_outside(e, "ethanol_fraction", *VALID_FRACTION, f"the {key} water-ethanol model")
+    if b == "mass":
+        e = _mass_to_volume(e, t)
+    name = "ethanol_fraction" if b == "volume" else "ethanol volume fraction (from the mass fraction)"
+    warn_outside(e, name, *VALID_FRACTION, f"the {key} water-ethanol model")
     warn_outside(t, "temp_c", *VALID_TEMP_C, f"the {key} water-ethanol model", "C")
     return scalar_or_array(_speed(e, t, key, water_model))
 
@@ -276,7 +293,8 @@ def peak_fraction(temp_c):
     return scalar_or_array(out)
 
 
-def fraction_for_speed(speed, temp_c, model: str = "corrected", water_model: str = "marczak"):
+def fraction_for_speed(speed, temp_c, model: str = "corrected", water_model: str = "marczak", *,
+                       basis: str = "volume"):
     """Ethanol fraction that gives a target speed of sound (inverse of eq. 7).
 
     Solved with a bracketing root finder (``scipy.optimize.brentq``) on the
@@ -292,12 +310,17 @@ def fraction_for_speed(speed, temp_c, model: str = "corrected", water_model: str
         Mixture temperature in C (0-100). Broadcast against ``speed``.
     model, water_model : str, optional
         As for :func:`sound_speed`.
+    basis : {"volume", "mass"}, optional
+        The basis of the returned fraction (keyword only). The volume
+        fraction is solved and, for ``"mass"``, converted with
+        :func:`volume_to_mass_fraction` at ``temp_c``.
 
     Returns
     -------
     float or numpy.ndarray
-        Ethanol volume fraction E in [0, peak]. Corrected model at 25 C:
-        0.0712 for 1540 m/s, 0.1269 for 1560 m/s.
+        Ethanol fraction E in [0, peak] on ``basis``. Corrected model at
+        25 C: 0.0712 for 1540 m/s, 0.1269 for 1560 m/s (by volume; 0.1027 by
+        mass).
 
     Raises
     ------
@@ -312,6 +335,7 @@ def fraction_for_speed(speed, temp_c, model: str = "corrected", water_model: str
         ``VALID_TEMP_C``.
     """
     key = choice(model, "model", MODELS)
+    b = choice(basis, "basis", BASES)
     c = positive(speed, "speed", "m/s")
     t = water._temperature(temp_c)
     c, t = np.broadcast_arrays(c, t)
@@ -338,6 +362,8 @@ def fraction_for_speed(speed, temp_c, model: str = "corrected", water_model: str
     shown = np.where(np.abs(out - hi_valid) < 1e-9, hi_valid, out)  # ignore root-finder overshoot
     warn_outside(shown, "ethanol fraction", *VALID_FRACTION, f"the {key} water-ethanol model")
     warn_outside(t, "temp_c", *VALID_TEMP_C, f"the {key} water-ethanol model", "C")
+    if b == "mass":
+        out = _volume_to_mass(out, t)
     return scalar_or_array(out)
 
 
@@ -364,6 +390,84 @@ def ethanol_density(temp_c=20.0):
         return np.polynomial.polynomial.polyval(np.asarray(tc) + 273.15, _ETHANOL_RHO_K)
 
     return scalar_or_array(ETHANOL_DENSITY_20C * lb(t) / lb(20.0))
+
+
+def _densities(t) -> tuple[np.ndarray, np.ndarray]:
+    """Densities (kg/m^3) of ethanol and water at t (C), quietly (t already validated)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ValidityWarning)
+        rho_w = np.asarray(water.density(t, model="tanaka" if np.all(np.asarray(t) <= 40.0) else "kell"),
+                           dtype=float)
+    rho_e = np.asarray(ethanol_density(np.minimum(t, 78.0)), dtype=float)
+    return rho_e, rho_w
+
+
+def _volume_to_mass(ev, t):
+    rho_e, rho_w = _densities(t)
+    me, mw = ev * rho_e, (1.0 - ev) * rho_w
+    return me / (me + mw)
+
+
+def _mass_to_volume(em, t):
+    rho_e, rho_w = _densities(t)
+    ve, vw = em / rho_e, (1.0 - em) / rho_w
+    return ve / (ve + vw)
+
+
+def _basis_temperature(temp_c) -> np.ndarray:
+    t = in_range(temp_c, "temp_c", 0.0, 78.0, "C (ethanol boils at 78 C)")
+    return t
+
+
+def volume_to_mass_fraction(volume_fraction, temp_c=20.0):
+    """Ethanol mass fraction of a mixture given by its volume fraction.
+
+    ``w = E rho_e / (E rho_e + (1 - E) rho_w)`` with ``E`` the ethanol volume
+    fraction of the *unmixed* liquids and the densities of pure ethanol
+    (:func:`ethanol_density`) and pure water (:func:`phantomkit.water.density`)
+    at ``temp_c``. Mixing contracts the volume but conserves mass, so the
+    mass fraction is exact for the unmixed volumes.
+
+    Parameters
+    ----------
+    volume_fraction : float or array_like
+        E in [0, 1] (v/v of the unmixed liquids).
+    temp_c : float or array_like, optional
+        Temperature of the liquids when measured out, C (0-78; default 20).
+
+    Returns
+    -------
+    float or numpy.ndarray
+        Mass fraction in [0, 1]. At 25 C: 0.1269 by volume is 0.1027 by mass.
+    """
+    e = _fraction(volume_fraction, "volume_fraction")
+    t = _basis_temperature(temp_c)
+    e, t = np.broadcast_arrays(e, t)
+    return scalar_or_array(_volume_to_mass(e, t))
+
+
+def mass_to_volume_fraction(mass_fraction, temp_c=20.0):
+    """Ethanol volume fraction (unmixed liquids) of a mixture given by its mass fraction.
+
+    ``E = (w / rho_e) / (w / rho_e + (1 - w) / rho_w)``, the inverse of
+    :func:`volume_to_mass_fraction` at the same temperature.
+
+    Parameters
+    ----------
+    mass_fraction : float or array_like
+        Ethanol mass fraction in [0, 1].
+    temp_c : float or array_like, optional
+        Temperature of the liquids, C (0-78; default 20).
+
+    Returns
+    -------
+    float or numpy.ndarray
+        Volume fraction in [0, 1]. At 25 C: 0.1 by mass is 0.1237 by volume.
+    """
+    w = _fraction(mass_fraction, "mass_fraction")
+    t = _basis_temperature(temp_c)
+    w, t = np.broadcast_arrays(w, t)
+    return scalar_or_array(_mass_to_volume(w, t))
 
 
 _MIX_NOTE = (
@@ -460,9 +564,8 @@ def mix(volume_l, ethanol_fraction, basis: str = "volume", temp_c=20.0) -> Mix:
     v_ml = float(positive(volume_l, "volume_l", "l")) * 1000.0
     e = float(_fraction(ethanol_fraction))
     key = choice(basis, "basis", BASES)
-    t = float(as_array(temp_c, "temp_c", "C"))
-    rho_e = float(ethanol_density(t)) / 1000.0  # g/ml
-    rho_w = float(water.density(t)) / 1000.0  # g/ml
+    t = float(_basis_temperature(temp_c))
+    rho_e, rho_w = (float(x) / 1000.0 for x in _densities(np.asarray(t)))  # g/ml
     if key == "volume":
         eth_ml = e * v_ml
         wat_ml = v_ml - eth_ml

@@ -10,6 +10,8 @@ get(name)             one recipe at the source's volume (case/hyphen-insensitive
 names()               the canonical recipe names
 all_recipes()         every recipe at the source's volume
 planner_recipes()     the recipes :func:`phantomkit.planner.plan` ranks
+chemicals()           the safety notes of the source's chemicals
+general_safety()      safety notes that apply to every recipe
 water_ethanol(...)    the water-ethanol mixture for a target speed
 table2_modulus(g, a)  Young's modulus along the rows of thesis Table 2
 table2_compositions(E) the Table 2 compositions with a given modulus
@@ -61,6 +63,19 @@ and temperatures do not scale. Amounts the source states per litre of
 something else (the CaCl2 bath, per 100 g of magnesium silicate) do not
 scale with the batch.
 
+Physical form, use and safety
+-----------------------------
+Every recipe carries its :class:`Form` (thesis chapter III): liquid, gel,
+solid or paste; mouldable or not; whether it holds a needle track; the
+uses it suits (``"needle"``: a needle-insertion phantom; ``"liquid-bath"``:
+a liquid test medium); stability and shelf life. :meth:`Recipe.safety`
+lists the hazards and handling of the chemicals in it (flammable
+n-propanol and ethanol, formalin, thimerosal, the preservatives, graphite
+dust, hot wax); the source gives none of these, so they are flagged as this
+toolkit's advice. Steps carry their own safety notes (:attr:`Step.safety`).
+:meth:`Recipe.sheet` gives a printable fabrication sheet
+(:mod:`phantomkit.fabrication`).
+
 Where the source is wrong or silent (each stated in the recipe objects)
 ------------------------------------------------------------------------
 - SPEC item 10: the agar-gelatin "11 % and 2 %" are per beaker (110 g
@@ -102,6 +117,7 @@ import json
 import math
 import operator
 import re
+import warnings
 from dataclasses import dataclass, field
 from fractions import Fraction
 from importlib import resources
@@ -110,7 +126,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from phantomkit._validate import as_array, normalize_key, positive, unknown
+from phantomkit._validate import ValidityWarning, as_array, normalize_key, positive, unknown
 
 __all__ = [
     "Ingredient",
@@ -127,8 +143,18 @@ __all__ = [
     "water_ethanol",
     "table2_modulus",
     "table2_compositions",
+    "chemicals",
+    "general_safety",
+    "Form",
+    "SafetyNote",
+    "USES",
     "PROPERTIES",
 ]
+
+#: What a phantom can be used for (:attr:`Form.uses`): a needle-insertion
+#: phantom (a mouldable gel or solid that holds a needle track) or a liquid
+#: test medium in a container.
+USES = ("needle", "liquid-bath")
 
 #: Expected-property names (attributes of :class:`Expected`) and their units.
 PROPERTIES = {
@@ -221,6 +247,10 @@ class Step:
         False for steps (or their timing) that the source does not give.
     key : str
         Identifier of the step in the data.
+    safety : tuple of str
+        Safety notes for this step: the step's own (e.g. n-propanol near its
+        boiling point) and the handling of the hazardous chemicals it names
+        (this toolkit's advice; the source gives none).
     """
 
     text: str
@@ -228,6 +258,7 @@ class Step:
     duration_min: float | tuple[float, float] | None = None
     from_source: bool = True
     key: str = ""
+    safety: tuple[str, ...] = ()
 
     def __str__(self) -> str:
         return self.text + ("" if self.from_source else " [not in the source]")
@@ -259,6 +290,19 @@ class Expected:
     design_target : bool
         True where the values are the source's design target rather than a
         reported measurement (evaporated-milk phantoms).
+    provenance : tuple of (str, str)
+        For each known property, where its value comes from: ``"source"``
+        (a value the source reports for this composition), ``"range"`` (the
+        source gives a range and no amounts to set it within it),
+        ``"design target"``, ``"interpolated"`` (on a straight line between
+        the source's data points, an assumption of this toolkit),
+        ``"extrapolated"`` (beyond the source's data), ``"model"``
+        (:mod:`phantomkit.water`, :mod:`phantomkit.ethanol`) or
+        ``"physics"`` (a liquid's zero Young's modulus). See :meth:`basis`.
+    uncertainty : tuple of (str, float)
+        Uncertainties (+-, in the property's unit) where the source or the
+        model gives one: Table 2's standard deviations, the water model at
+        +-0.5 C, the water-ethanol model's +-10 m/s.
     """
 
     speed_m_per_s: float | tuple[float, float] | None = None
@@ -269,6 +313,16 @@ class Expected:
     notes: tuple[str, ...] = ()
     extrapolated: tuple[str, ...] = ()
     design_target: bool = False
+    provenance: tuple[tuple[str, str], ...] = ()
+    uncertainty: tuple[tuple[str, float], ...] = ()
+
+    def basis(self, prop: str) -> str | None:
+        """Where the value of ``prop`` comes from (see :attr:`provenance`); None if unknown."""
+        return dict(self.provenance).get(prop)
+
+    def uncertainty_of(self, prop: str) -> float | None:
+        """The +- the source or the model gives for ``prop`` (None: none given)."""
+        return dict(self.uncertainty).get(prop)
 
     def __str__(self) -> str:
         lines = []
@@ -276,6 +330,88 @@ class Expected:
             v = getattr(self, prop)
             lines.append(f"{_PROPERTY_LABELS[prop]}: {_fmt_property(v, prop)}")
         return "\n".join(lines)
+
+
+@dataclass(frozen=True)
+class Form:
+    """Physical form and use of a phantom (thesis chapter III).
+
+    Attributes
+    ----------
+    state : str
+        ``"liquid"``, ``"gel"``, ``"solid"`` or ``"paste"`` (magnesium
+        silicate: thixotropic, fluid when agitated).
+    mouldable : bool
+        Cast in a mould and keeps its shape once set.
+    holds_needle : bool
+        A needle can be inserted and the material keeps its shape around
+        the track (where the source does not say so, :attr:`source` says it
+        is this toolkit's reading).
+    uses : tuple of str
+        Uses of :data:`USES` it suits: ``"needle"`` (needle-insertion
+        phantom), ``"liquid-bath"`` (liquid test medium); empty for an
+        ingredient or a material that suits neither.
+    stability : str
+        Thermal, dehydration and microbial stability, as the source gives it.
+    shelf_life_days : float or None
+        How long it keeps, where the source gives a duration (agar: 6 months
+        with a preservative; evaporated milk: 2.5 years with thimerosal).
+    source : str
+        Where this comes from (thesis section, this toolkit's reading).
+    notes : tuple of str
+        Remarks on its use.
+    """
+
+    state: str
+    mouldable: bool
+    holds_needle: bool
+    uses: tuple[str, ...]
+    stability: str
+    shelf_life_days: float | None = None
+    source: str = ""
+    notes: tuple[str, ...] = ()
+
+    def suits(self, use: str) -> bool:
+        """Whether the phantom suits ``use`` (``"any"`` always does)."""
+        return use == "any" or use in self.uses
+
+    def describe(self) -> str:
+        """One line: state, mouldable, needle, uses."""
+        uses = ", ".join(self.uses) if self.uses else "none (ingredient or unsuitable)"
+        return (f"{self.state}; {'mouldable' if self.mouldable else 'not mouldable'}; "
+                f"{'holds a needle track' if self.holds_needle else 'does not hold a needle track'}; uses: {uses}")
+
+
+@dataclass(frozen=True)
+class SafetyNote:
+    """Hazard and handling of one chemical of a recipe (this toolkit's advice).
+
+    Attributes
+    ----------
+    key : str
+        Identifier (``"n-propanol"``).
+    name : str
+        The chemical.
+    hazard : str
+        What it does (flammable, toxic, carcinogenic, ...).
+    handling : str
+        How to handle and dispose of it.
+    buy : str
+        What to buy (grade, concentration), where it matters.
+    hazardous : bool
+        False for benign ingredients (gelatin, agar, water, food).
+    """
+
+    key: str
+    name: str
+    hazard: str
+    handling: str
+    buy: str = ""
+    hazardous: bool = True
+
+    def __str__(self) -> str:
+        text = f"{self.name}: {self.hazard}"
+        return text + (f". {self.handling[0].upper()}{self.handling[1:]}." if self.handling else ".")
 
 
 @dataclass(frozen=True)
@@ -567,17 +703,23 @@ class _StepSpec:
     from_source: bool = True
     after: str | None = None
     before: str | None = None
+    safety: tuple[str, ...] = ()
+    duration_expr: Any = None
 
     @classmethod
     def parse(cls, d: dict) -> "_StepSpec":
         dur = d.get("duration_min")
+        expr = None
         if isinstance(dur, list):
             dur = (float(dur[0]), float(dur[1]))
+        elif isinstance(dur, str) and dur.strip().startswith("="):
+            expr, dur = _parse_expr(dur.strip()[1:].strip()), None
         elif dur is not None:
             dur = float(dur)
         t = d.get("temp_c")
         return cls(id=d["id"], text=d["text"], temp_c=None if t is None else float(t), duration_min=dur,
-                   from_source=d.get("from_source", True), after=d.get("after"), before=d.get("before"))
+                   from_source=d.get("from_source", True), after=d.get("after"), before=d.get("before"),
+                   safety=tuple(d.get("safety", ())), duration_expr=expr)
 
 
 @dataclass
@@ -680,6 +822,7 @@ class _RecipeSpec:
     errata: list[str]
     options: dict
     order: int = 0
+    form: "Form | None" = None
 
     @classmethod
     def parse(cls, d: dict, order: int) -> "_RecipeSpec":
@@ -701,15 +844,93 @@ class _RecipeSpec:
             shelf_life=d.get("shelf_life"), preservative=d.get("preservative"),
             notes=list(d.get("notes", [])), errata=list(d.get("errata", [])),
             options={k: _OptionSpec.parse(k, v) for k, v in d.get("options", {}).items()},
-            order=order,
+            order=order, form=_parse_form(d.get("form")),
         )
+
+
+def _parse_form(d: dict | None) -> Form | None:
+    if d is None:
+        return None
+    uses = tuple(d.get("uses", ()))
+    bad = [u for u in uses if u not in USES]
+    if bad:
+        raise ValueError(f"recipe data: unknown use(s) {bad}; uses are {USES}")
+    return Form(state=d["state"], mouldable=bool(d["mouldable"]), holds_needle=bool(d["holds_needle"]), uses=uses,
+                stability=d.get("stability", ""),
+                shelf_life_days=None if d.get("shelf_life_days") is None else float(d["shelf_life_days"]),
+                source=d.get("source", ""), notes=tuple(d.get("notes", ())))
+
+
+@functools.lru_cache(maxsize=None)
+def _data() -> dict:
+    path = resources.files("phantomkit").joinpath("data", "recipes.json")
+    with path.open("r", encoding="utf-8") as fh:
+        return json.load(fh)
+
+
+@functools.lru_cache(maxsize=None)
+def _chemicals() -> tuple[tuple[SafetyNote, tuple[str, ...], tuple[str, ...]], ...]:
+    out = []
+    for c in _data().get("chemicals", []):
+        note = SafetyNote(key=c["key"], name=c["name"], hazard=c["hazard"], handling=c.get("handling", ""),
+                          buy=c.get("buy", ""), hazardous=c.get("hazardous", True))
+        out.append((note, tuple(normalize_key(m) for m in c["match"]),
+                    tuple(normalize_key(x) for x in c.get("exclude", ()))))
+    return tuple(out)
+
+
+def _chemical_of(name: str) -> SafetyNote | None:
+    """The safety note whose match terms start the (normalised) ingredient name."""
+    k = normalize_key(name)
+    for note, match, exclude in _chemicals():
+        if any(k.startswith(m) for m in match) and not any(x in k for x in exclude):
+            return note
+    return None
+
+
+def _chemical_record(name: str) -> dict | None:
+    """The raw data of the chemical an ingredient name refers to (density, what to buy)."""
+    k = normalize_key(name)
+    for c in _data().get("chemicals", []):
+        match = [normalize_key(m) for m in c["match"]]
+        exclude = [normalize_key(x) for x in c.get("exclude", ())]
+        if any(k.startswith(m) for m in match) and not any(x in k for x in exclude):
+            return c
+    return None
+
+
+def chemicals() -> tuple[SafetyNote, ...]:
+    """Safety notes for the chemicals of the source's recipes (this toolkit's advice).
+
+    The source gives no safety information; these notes (hazard, handling,
+    what to buy) are general laboratory advice, to be read with the
+    supplier's safety data sheet.
+    """
+    return tuple(n for n, _, _ in _chemicals())
+
+
+def general_safety() -> tuple[str, ...]:
+    """Safety notes for every recipe (protective equipment, hot solutions, labelling, waste)."""
+    note = _data().get("safety_note", "")
+    return tuple(_data().get("safety_general", ())) + ((f"({note}.)",) if note else ())
+
+
+def _step_safety(text: str, own: tuple[str, ...], temp_c) -> tuple[str, ...]:
+    out = list(own)
+    low = normalize_key(text)
+    for note, match, exclude in _chemicals():
+        if not note.hazardous:
+            continue
+        if any(m in low for m in match) and not any(x in low for x in exclude):
+            out.append(f"{note.name}: {note.handling}.")
+    if temp_c is not None and temp_c >= 60:
+        out.append(f"Hot liquid at {temp_c:g} °C: heat-resistant gloves and goggles; never heat a closed container.")
+    return tuple(dict.fromkeys(out))
 
 
 @functools.lru_cache(maxsize=None)
 def _specs() -> dict[str, _RecipeSpec]:
-    path = resources.files("phantomkit").joinpath("data", "recipes.json")
-    with path.open("r", encoding="utf-8") as fh:
-        raw = json.load(fh)["recipes"]
+    raw = _data()["recipes"]
     by_name = {r["name"]: r for r in raw}
     out = {}
     for i, r in enumerate(raw):
@@ -734,6 +955,8 @@ class _HookOut:
     numbers: dict = field(default_factory=dict)     # name -> Fraction, usable in expressions
     derived: dict = field(default_factory=dict)     # name -> (Fraction, unit, label), for display
     expected: dict = field(default_factory=dict)    # property -> value
+    provenance: dict = field(default_factory=dict)  # property -> basis
+    uncertainty: dict = field(default_factory=dict)  # property -> +- in its unit
     notes: list = field(default_factory=list)
     settings: list = field(default_factory=list)
 
@@ -744,8 +967,16 @@ def _hook_water(params: dict) -> _HookOut:
     t = float(params["temp_c"])
     c = float(water.sound_speed(t))
     rho = float(water.density(t, model="kell" if t > 40 else "tanaka"))
+    import warnings
+
+    with warnings.catch_warnings():  # +-0.5 C around the ends of the model's range
+        warnings.simplefilter("ignore")
+        lo, hi = max(t - 0.5, 0.0), min(t + 0.5, 100.0)
+        du = abs(float(water.sound_speed(hi)) - float(water.sound_speed(lo))) * 0.5 / (hi - lo)
     return _HookOut(derived={"speed_m_per_s": (Fraction(c), "m/s", "speed of sound (phantomkit.water)")},
-                    expected={"speed_m_per_s": c, "density_kg_per_m3": rho})
+                    expected={"speed_m_per_s": c, "density_kg_per_m3": rho},
+                    provenance={"speed_m_per_s": "model", "density_kg_per_m3": "model"},
+                    uncertainty={"speed_m_per_s": du})
 
 
 def _hook_water_ethanol(params: dict) -> _HookOut:
@@ -769,6 +1000,8 @@ def _hook_water_ethanol(params: dict) -> _HookOut:
                  "ethanol_fraction": (ff, "(v/v)", "ethanol volume fraction of the unmixed liquids"),
                  "ethanol_pct": (ff * 100, "% v/v", "ethanol, percent by volume")},
         expected={"speed_m_per_s": c},
+        provenance={"speed_m_per_s": "model"},
+        uncertainty={"speed_m_per_s": 10.0},  # the recipe's note: good to perhaps +-10 m/s
         notes=[m.note],
     )
     out.settings.append(f"ethanol {_fmt_amount(ff * 100, '% v/v')}")
@@ -883,6 +1116,13 @@ def table2_compositions(modulus_kpa) -> list[tuple[Fraction, Fraction, Fraction]
         r = min(rows, key=lambda r: abs(r[2] - e))
         out.append((r[0], r[1], Fraction(0)))
     return out
+
+
+def _table2_row(g: Fraction, a: Fraction):
+    for r in _table2_rows():
+        if (r[0], r[1]) == (g, a):
+            return r
+    return None
 
 
 def _table2_note(g: Fraction, a: Fraction) -> str:
@@ -1027,18 +1267,21 @@ class _Ctx:
 
 
 def _apply_effect(eff: dict, level, prop: str, applied_names: set[str], extrapolated: list[str]):
+    """Value of ``prop`` and its provenance (see :attr:`Expected.provenance`)."""
     model = eff["model"]
     if model == "set":
-        return float(eff["value"])
+        return float(eff["value"]), "source"
     if level is None:
-        return None
+        return None, None
     if model == "linear":
         (l0, v0), (l1, v1) = eff["points"]
         v = v0 + (level - l0) * (v1 - v0) / (l1 - l0)
         valid = eff.get("valid")
         if valid is not None and not (valid[0] <= level <= valid[1]):
             extrapolated.append(f"{_PROPERTY_LABELS[prop]} ({eff.get('note', 'linear model')})")
-        return float(v)
+            return float(v), "extrapolated"
+        on_data = level == l0 or (level == l1 and _end_is_data(eff))
+        return float(v), ("source" if on_data else "interpolated")
     if model == "table":
         levels = [Fraction(str(x)) for x in eff["levels"]]
         values = eff["values"]
@@ -1048,35 +1291,98 @@ def _apply_effect(eff: dict, level, prop: str, applied_names: set[str], extrapol
         if level not in levels:
             raise ValueError(f"level {float(level):g} is not one of the source's levels "
                              f"{[float(x) for x in levels]}")
-        return float(values[levels.index(level)])
+        return float(values[levels.index(level)]), "source"
     raise ValueError(f"recipe data: unknown effect model {model!r}")  # pragma: no cover
+
+
+def _warn_beyond_data(opt, level) -> None:
+    """ValidityWarning when an additive amount lies outside the range the source (or its reference) measured.
+
+    The amount is still applied (within the additive's allowed range); the
+    property it sets is then extrapolated along the straight line
+    (:attr:`Expected.extrapolated` says so too).
+    """
+    for prop, eff in opt.effects.items():
+        valid = eff.get("valid")
+        if eff.get("model") != "linear" or valid is None or valid[0] <= level <= valid[1]:
+            continue
+        unit = opt.level.unit
+        ratio = f" ({float(level / valid[1]):.1f}x the largest)" if valid[1] > 0 and level > valid[1] else ""
+        warnings.warn(
+            f"{opt.name} {_fmt_amount(level, unit)} lies outside the amounts the source measured "
+            f"({_fmt_amount(valid[0], unit)} to {_fmt_amount(valid[1], unit)}){ratio}: the "
+            f"{_PROPERTY_LABELS.get(prop, prop)} is extrapolated along a straight line, not known; make a test "
+            f"batch and measure it, or stay within {_fmt_amount(valid[1], unit)}",
+            ValidityWarning, stacklevel=3)
+
+
+def _end_is_data(eff: dict) -> bool:
+    """Whether the second point of a linear effect is a data point of the source.
+
+    It is for the additives the source gives an amount and a value for
+    (Metamucil 4 % -> 0.54, graphite 0.073 g/cm^3 -> 0.54, magnesium
+    silicate's additives), whose second point is the end of the valid range;
+    not for a slope (n-propanol in gelatin, +5 m/s at 1 %; in agar, a slope
+    borrowed from gelatin), whose second point lies inside it.
+    """
+    valid = eff.get("valid")
+    (_, _), (l1, _) = eff["points"]
+    return valid is not None and l1 == valid[1]
 
 
 def _expected(spec: _RecipeSpec, params: dict, levels: dict, applied: list[_OptionSpec],
               hook: _HookOut, render) -> Expected:
     e = spec.expected
     vals = {}
+    prov: dict[str, str] = {}
+    unc: dict[str, float] = {}
+    given_prov = e.get("provenance", {})
     for prop in PROPERTIES:
         v = e.get(prop)
         vals[prop] = (float(v[0]), float(v[1])) if isinstance(v, list) else (None if v is None else float(v))
+        if v is not None:
+            prov[prop] = given_prov.get(prop) or ("range" if isinstance(v, list) else
+                                                  "design target" if e.get("design_target") else "source")
     notes = [render(n) for n in e.get("notes", [])]
     extrapolated: list[str] = []
     names_applied = {o.name for o in applied}
+
+    def put(prop, value_basis):
+        value, basis = value_basis
+        vals[prop] = value
+        if value is None:
+            prov.pop(prop, None)
+        else:
+            prov[prop] = basis
+
     for p in spec.params.values():
         for prop, eff in p.effects.items():
             if eff["model"] == "table2":
                 g, a = params["gelatin_pct"], params["agar_pct"]
                 vals[prop] = table2_modulus(g, a)
                 notes.append(_table2_note(g, a))
+                row = _table2_row(g, a)
+                if vals[prop] is None:
+                    prov.pop(prop, None)
+                elif row is not None:
+                    prov[prop], unc[prop] = "source", float(row[3])
+                else:
+                    prov[prop] = "interpolated"
             else:
-                vals[prop] = _apply_effect(eff, params.get(p.name), prop, names_applied, extrapolated)
+                put(prop, _apply_effect(eff, params.get(p.name), prop, names_applied, extrapolated))
     for o in applied:
         lvl = levels.get(o.level.name) if o.level else None
         for prop, eff in o.effects.items():
-            vals[prop] = _apply_effect(eff, lvl, prop, names_applied, extrapolated)
+            put(prop, _apply_effect(eff, lvl, prop, names_applied, extrapolated))
     vals.update(hook.expected)
+    prov.update(hook.provenance)
+    unc.update(hook.uncertainty)
+    order = list(PROPERTIES)
     return Expected(**vals, notes=tuple(notes), extrapolated=tuple(extrapolated),
-                    design_target=bool(e.get("design_target", False)))
+                    design_target=bool(e.get("design_target", False)),
+                    provenance=tuple(sorted(((k, v) for k, v in prov.items() if vals.get(k) is not None),
+                                            key=lambda kv: order.index(kv[0]))),
+                    uncertainty=tuple(sorted(unc.items(), key=lambda kv: order.index(kv[0]))))
 
 
 def _build(spec: _RecipeSpec, volume: Fraction, params: dict, additives: tuple) -> "Recipe":
@@ -1113,8 +1419,17 @@ def _build(spec: _RecipeSpec, volume: Fraction, params: dict, additives: tuple) 
                 seq.insert(ids.index(s.before), s)
             else:
                 seq.append(s)
-    steps = tuple(Step(text=render(s.text), temp_c=s.temp_c, duration_min=s.duration_min,
-                       from_source=s.from_source, key=s.id) for s in seq)
+    def duration(s: _StepSpec):
+        if s.duration_expr is not None:
+            return float(_eval_expr(s.duration_expr, ctx.number))
+        return s.duration_min
+
+    steps = []
+    for s in seq:
+        text = render(s.text)
+        steps.append(Step(text=text, temp_c=s.temp_c, duration_min=duration(s), from_source=s.from_source,
+                          key=s.id, safety=_step_safety(text, tuple(render(x) for x in s.safety), s.temp_c)))
+    steps = tuple(steps)
 
     quantities = tuple(Quantity(key=q["key"], label=q["label"], value=ctx.amount(q["key"]), unit=q["unit"])
                        for q in spec.quantities)
@@ -1135,7 +1450,7 @@ def _build(spec: _RecipeSpec, volume: Fraction, params: dict, additives: tuple) 
         basis=render(spec.basis), notes=tuple(notes), errata=tuple(render(e) for e in spec.errata),
         source=spec.source, recommended=spec.recommended, recommendation=spec.recommendation,
         params=dict(params), additives=additives, concentrations=tuple(concentrations),
-        quantities=quantities,
+        quantities=quantities, form=spec.form,
     )
     object.__setattr__(r, "_spec", spec)
     object.__setattr__(r, "_extra_settings",
@@ -1192,6 +1507,9 @@ class Recipe:
         Concentrations computed from the amounts, each with its basis.
     quantities : tuple of Quantity
         Derived amounts (surplus, amounts actually used, solved fractions).
+    form : Form
+        Physical form and use (liquid/gel/solid/paste, mouldable, holds a
+        needle track, uses, stability, shelf life), thesis chapter III.
     """
 
     name: str
@@ -1212,6 +1530,36 @@ class Recipe:
     additives: tuple = ()
     concentrations: tuple[Concentration, ...] = ()
     quantities: tuple[Quantity, ...] = ()
+    form: Form | None = None
+
+    # -- form, safety, fabrication ------------------------------------------
+    @property
+    def fabrication_ready(self) -> bool:
+        """True when the source gives an amount for every ingredient to buy."""
+        return not self.missing_amounts()
+
+    def missing_amounts(self) -> tuple[str, ...]:
+        """Ingredients the source gives no amount for (paraffin, silicone, magnesium silicate)."""
+        return tuple(dict.fromkeys(i.name for i in self.ingredients if i.amount is None and not i.intermediate))
+
+    def safety(self) -> tuple[SafetyNote, ...]:
+        """Hazard and handling of each chemical in this recipe (this toolkit's advice).
+
+        One :class:`SafetyNote` per chemical, hazardous ones first, in the
+        order of the ingredients; see also :func:`general_safety`.
+        """
+        notes = []
+        for i in self.ingredients:
+            n = _chemical_of(i.name)
+            if n is not None and n not in notes:
+                notes.append(n)
+        return tuple(sorted(notes, key=lambda n: not n.hazardous))
+
+    def sheet(self, *, use_temp_c=25.0):
+        """Printable fabrication sheet of this recipe (:func:`phantomkit.fabrication.fabrication_sheet`)."""
+        from phantomkit.fabrication import fabrication_sheet
+
+        return fabrication_sheet(self, use_temp_c=use_temp_c)
 
     # -- variants --------------------------------------------------------
     def scale(self, volume_l) -> "Recipe":
@@ -1275,7 +1623,10 @@ class Recipe:
                 raise ValueError(f"{opt.name} and {n} are alternatives in the source; remove {n} first "
                                  f"(recipe.without_additive({n!r}))")
         additives = tuple((n, lv) for n, lv in self.additives if n != opt.name) + ((opt.name, level),)
-        return _build(spec, self.volume_l, self.params, additives)
+        out = _build(spec, self.volume_l, self.params, additives)
+        if level is not None:
+            _warn_beyond_data(opt, level)
+        return out
 
     def without_additive(self, name: str) -> "Recipe":
         """The recipe without an additive (no error if it was not applied)."""
@@ -1321,9 +1672,10 @@ class Recipe:
         for o in self._spec.options.values():
             desc = o.description
             if o.level is not None:
-                dflt = "no default" if o.level.default is None else _fmt_amount(o.level.default, o.level.unit)
+                dflt = ("no default: give the amount" if o.level.default is None
+                        else "default " + _fmt_amount(o.level.default, o.level.unit))
                 desc += (f" [amount in {o.level.unit}, {float(o.level.min):g}-{float(o.level.max):g}, "
-                         f"default {dflt}]")
+                         f"{dflt}]")
             out[o.name] = f"{o.kind}: {desc}"
         return out
 
@@ -1482,6 +1834,11 @@ class Recipe:
             out += [f"  EXTRAPOLATED beyond the source's data: {x}" for x in self.expected.extrapolated]
         if self.expected.design_target:
             out.append("  (these are the source's design target, not a measurement)")
+        if self.form is not None:
+            out += ["", f"Form: {self.form.describe()}", f"Stability: {self.form.stability}"]
+        hazards = [n for n in self.safety() if n.hazardous]
+        if hazards:
+            out += ["", "Safety (this toolkit's advice; the source gives none):"] + [f"  - {n}" for n in hazards]
         out += ["", f"Shelf life: {self.shelf_life or 'not stated'}",
                 f"Preservative: {self.preservative or 'none'}", f"Basis: {self.basis}",
                 f"Recommendation: {self.recommendation}"]
@@ -1493,11 +1850,13 @@ class Recipe:
             out += ["", "Changed from the source: " + "; ".join(self.settings())]
         avail = self.available_additives()
         if avail:
-            out += ["", "Available additives (recipe.with_additive(name, amount=None)):"]
+            out += ["", "Available additives (command line: phantomkit recipe "
+                        f"{self.name} --additive NAME[=AMOUNT]; Python: recipe.with_additive(name, amount=None)):"]
             out += [f"  {k}: {v}" for k, v in avail.items()]
         prm = self.parameters()
         if prm:
-            out += ["", "Parameters (recipe.with_params(name=value)):"]
+            out += ["", f"Parameters (command line: phantomkit recipe {self.name} --param NAME=VALUE; "
+                        "Python: recipe.with_params(name=value)):"]
             out += [f"  {k} = {v}" for k, v in prm.items()]
         return "\n".join(out)
 

@@ -21,11 +21,19 @@ the tests and for teaching.
 
 Spectra are plain DFT magnitudes (no 1/N or 1/fs scaling) because only
 ratios of spectra computed the same way enter eqs. (2) and (4).
+
+Impossible input raises ``ValueError``; input that is possible but almost
+certainly a mistake gives a :class:`phantomkit.PlausibilityWarning` naming
+it: a sampling rate below 100 kHz (``fs`` in MHz?), a centre frequency
+outside 20 kHz-500 MHz, a thickness outside 0.1 mm-50 cm, a speed from the
+delay outside 1000-4000 m/s (see :func:`phantomkit.tank.speed_of_sound`), a
+negative attenuation slope over the band (the two recordings swapped?).
 """
 
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -33,7 +41,8 @@ from scipy import fft as sp_fft
 from scipy import signal as sp_signal
 
 from phantomkit import tank
-from phantomkit._validate import as_array, choice, positive
+from phantomkit._validate import PlausibilityWarning, as_array, choice, positive, warn_implausible, \
+    warn_unless_within
 
 __all__ = [
     "SpeedMeasurement",
@@ -92,7 +101,16 @@ def _fs(fs) -> float:
     arr = positive(fs, "fs", "Hz")
     if arr.ndim != 0:
         raise ValueError(f"fs must be a single sampling rate in Hz, got shape {arr.shape}")
+    warn_unless_within(arr, "fs", 1e5, 1e11, "Hz",
+                       "an ultrasound recording is sampled at MHz rates, given in Hz (50 MHz is 50e6): "
+                       "was fs given in MHz?", stacklevel=5)
     return float(arr)
+
+
+def _check_thickness_cm(d: float) -> None:
+    warn_unless_within(d, "thickness_cm", 0.01, 50.0, "cm",
+                       "a sample thickness in centimetres is expected (10 mm is 1 cm): was it given in mm or m?",
+                       stacklevel=5)
 
 
 def _scalar(value, name: str, unit: str, *, positive_only=False, nonneg=False) -> float:
@@ -473,6 +491,14 @@ def measure_attenuation(water_wave, sample_wave, fs, thickness_cm, band_hz=None,
     -------
     AttenuationMeasurement
 
+    Warns
+    -----
+    PlausibilityWarning
+        A negative slope (the sample's spectrum above the water's over the
+        band: ``water_wave`` and ``sample_wave`` swapped?), ``thickness_cm``
+        outside 0.01-50 cm, ``fs`` below 100 kHz. Single frequencies where
+        noise makes the ratio exceed 1 are not flagged.
+
     Notes
     -----
     The substitution method gives the attenuation in excess of the water the
@@ -497,8 +523,16 @@ def measure_attenuation(water_wave, sample_wave, fs, thickness_cm, band_hz=None,
             "a spectrum is exactly zero at some frequencies in the band "
             f"({band[0]:g}-{band[1]:g} Hz); narrow band_hz"
         )
-    alpha = np.atleast_1d(tank.attenuation(r1 / r0, d, kind="amplitude"))
+    _check_thickness_cm(d)
+    with warnings.catch_warnings():  # noise can push single frequencies above 1; the slope is checked below
+        warnings.simplefilter("ignore", PlausibilityWarning)
+        alpha = np.atleast_1d(tank.attenuation(r1 / r0, d, kind="amplitude"))
     fit = tank.attenuation_slope(f, alpha, through_origin=through_origin)
+    if fit.slope_db_per_cm_mhz < 0:
+        warn_implausible(
+            f"measure_attenuation: the attenuation slope is negative ({fit.slope_db_per_cm_mhz:.4g} dB/(cm MHz)): "
+            "sample_wave carries more energy than water_wave over the band; were the two recordings swapped "
+            "(water_wave first)?")
     return AttenuationMeasurement(
         frequency_hz=f,
         attenuation_db_per_cm=alpha,
@@ -576,7 +610,12 @@ def measure_backscatter(reference_echo, sample_echo, fs, band_hz=None, nperseg=N
             "a Welch power is exactly zero at some frequencies in the band "
             f"({band[0]:g}-{band[1]:g} Hz); narrow band_hz"
         )
-    mu = np.atleast_1d(tank.backscatter(q1 / q0))
+    with warnings.catch_warnings():
+        # The reference is whatever echo the user compares with (a calibrated plane reflector, or a
+        # synthetic pulse as in notebook 01), so I > I0 is not flagged here; tank.backscatter flags it
+        # when called directly with a ratio.
+        warnings.simplefilter("ignore", PlausibilityWarning)
+        mu = np.atleast_1d(tank.backscatter(q1 / q0))
     return BackscatterMeasurement(frequency_hz=f, mu_db=mu, mean_db=float(np.mean(mu)),
                                   band_hz=band)
 
@@ -625,6 +664,8 @@ def tone_burst(fs, f0_hz, cycles=3, duration_s=None, t0_s=None, *, window="gauss
     """
     fs = _fs(fs)
     f0 = _scalar(f0_hz, "f0_hz", "Hz", positive_only=True)
+    warn_unless_within(f0, "f0_hz", 20e3, 500e6, "Hz",
+                       "an ultrasound centre frequency in Hz is expected (5 MHz is 5e6 Hz): was it given in MHz?")
     if f0 >= fs / 2:
         raise ValueError(f"f0_hz must be below the Nyquist frequency fs/2 = {fs / 2:g} Hz, "
                          f"got {f0:g}")
@@ -704,6 +745,7 @@ def through_sample(pulse, fs, delay_s, alpha_db_per_cm_mhz, thickness_cm, power=
     dt = _scalar(delay_s, "delay_s", "s")
     a0 = _scalar(alpha_db_per_cm_mhz, "alpha_db_per_cm_mhz", "dB/(cm MHz^power)", nonneg=True)
     d = _scalar(thickness_cm, "thickness_cm", "cm", positive_only=True)
+    _check_thickness_cm(d)
     n_pow = _scalar(power, "power", "", nonneg=True)
     sd = _scalar(noise, "noise", "units of pulse", nonneg=True)
     n = x.size

@@ -33,6 +33,26 @@ Units are SI (m, s, Hz, kg/m^3, m/s, Pa*s/m = rayl) unless the parameter
 name says otherwise (``thickness_cm``, ``db_per_cm``, ``db_per_cm_mhz``).
 Errors in the thesis are corrected as listed in ``SPEC.md`` section 2
 (items 1-4); each function says which.
+
+Plausibility
+------------
+Impossible input (a non-positive thickness, frequency or ratio, a delay
+shorter than the sample could be crossed in) raises ``ValueError``. Input
+that is possible but almost certainly a mistake is computed and flagged
+with :class:`phantomkit.PlausibilityWarning`, naming the input and the
+likely slip:
+
+- a sample speed from a delay outside :data:`PLAUSIBLE_SAMPLE_SPEED`
+  (1000-4000 m/s: soft tissues, phantoms, bone; 1 ms instead of 1 us gives
+  9.9 m/s), or a given sample speed outside it;
+- a tank-water speed outside :data:`PLAUSIBLE_WATER_SPEED` (pure water is
+  1402-1555 m/s between 0 and 100 C);
+- a spectral ratio above 1 for :func:`attenuation` or :func:`backscatter`
+  (the sample would amplify the wave: recordings swapped?);
+- frequencies outside :data:`PLAUSIBLE_FREQUENCY_HZ` (20 kHz-500 MHz; 5 Hz
+  is 5 MHz given in MHz), thicknesses outside 0.1 mm-50 cm, aperture
+  diameters outside 0.1 mm-20 cm, impedance ratios above 1e5 (mixed units),
+  and a density below 20 kg/m^3 with a liquid's speed (g/cm^3 for kg/m^3).
 """
 
 from __future__ import annotations
@@ -41,7 +61,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from phantomkit._validate import as_array, choice, positive, scalar_or_array
+from phantomkit._validate import as_array, choice, positive, scalar_or_array, warn_implausible, \
+    warn_unless_within
 
 __all__ = [
     "MRAYL",
@@ -59,7 +80,23 @@ __all__ = [
     "wavelength",
     "near_field_distance",
     "near_field_aperture",
+    "PLAUSIBLE_SAMPLE_SPEED",
+    "PLAUSIBLE_WATER_SPEED",
+    "PLAUSIBLE_FREQUENCY_HZ",
 ]
+
+#: Speeds of sound (m/s) of samples measured in a water tank that are
+#: plausible: soft tissues and phantoms (about 1400-1650), fat and silicone
+#: (down to about 1060), cortical bone (3476, thesis Table 1). Outside: a
+#: PlausibilityWarning (a delay in ms or us for s, a thickness in mm for m).
+PLAUSIBLE_SAMPLE_SPEED = (1000.0, 4000.0)
+#: Speed of sound of pure water between 0 and 100 C is 1402-1555 m/s
+#: (phantomkit.water); a tank-water speed outside this range is flagged.
+PLAUSIBLE_WATER_SPEED = (1400.0, 1560.0)
+#: Ultrasound frequencies (Hz) the equations are used at: 20 kHz to 500 MHz.
+PLAUSIBLE_FREQUENCY_HZ = (20e3, 500e6)
+#: Sample thicknesses (m) that fit in a water tank: 0.1 mm to 50 cm.
+PLAUSIBLE_THICKNESS_M = (1e-4, 0.5)
 
 #: One megarayl in Pa*s/m (rayl). Table 1 of the thesis quotes impedances
 #: in MRayl: soft tissue 1.63 MRayl = 1.63e6 Pa*s/m.
@@ -68,6 +105,40 @@ MRAYL = 1.0e6
 _SETUPS = ("through", "through-transmission", "pulse-echo")
 _ATTENUATION_KINDS = ("amplitude", "power", "intensity")
 _COEFFICIENT_KINDS = ("pressure", "amplitude", "intensity", "power")
+
+
+def _check_thickness_m(d, name: str = "thickness_m") -> None:
+    warn_unless_within(d, name, *PLAUSIBLE_THICKNESS_M, "m",
+                       "a sample thickness in metres is expected (10 mm is 0.01 m): was it given in mm or cm?")
+
+
+def _check_thickness_cm(d, name: str = "thickness_cm") -> None:
+    lo, hi = PLAUSIBLE_THICKNESS_M
+    warn_unless_within(d, name, lo * 100, hi * 100, "cm",
+                       "a sample thickness in centimetres is expected (10 mm is 1 cm): was it given in mm or m?")
+
+
+def _check_frequency(f, name: str = "frequency_hz") -> None:
+    warn_unless_within(f, name, *PLAUSIBLE_FREQUENCY_HZ, "Hz",
+                       "a frequency in Hz is expected (5 MHz is 5e6 Hz): was it given in MHz or kHz?")
+
+
+def _check_water_speed(cw) -> None:
+    warn_unless_within(cw, "water_speed", *PLAUSIBLE_WATER_SPEED, "m/s",
+                       "pure water has 1402-1555 m/s between 0 and 100 C (phantomkit.water.sound_speed): "
+                       "was it given in another unit, or is the tank liquid not water?")
+
+
+def _check_sample_speed(c, name: str = "speed") -> None:
+    warn_unless_within(c, name, *PLAUSIBLE_SAMPLE_SPEED, "m/s",
+                       "tissues and phantoms lie between about 1060 and 3500 m/s: was the speed given in "
+                       "another unit (1.54 mm/us is 1540 m/s)?")
+
+
+def _check_any_speed(c, name: str = "speed") -> None:
+    warn_unless_within(c, name, 100.0, 10000.0, "m/s",
+                       "speeds of sound lie between about 330 m/s (air) and 6000 m/s (metals): was it given "
+                       "in another unit (1.54 mm/us is 1540 m/s)?")
 
 
 # ---------------------------------------------------------------------------
@@ -121,6 +192,14 @@ def speed_of_sound(delay_s, thickness_m, water_speed, setup="through"):
         an infinite or negative speed (the sample would have to be crossed
         in zero or negative time).
 
+    Warns
+    -----
+    PlausibilityWarning
+        A result outside :data:`PLAUSIBLE_SAMPLE_SPEED` (1000-4000 m/s; e.g.
+        a 1 ms delay through 1 cm gives 9.9 m/s: the delay was probably in
+        us), ``water_speed`` outside 1400-1560 m/s, ``thickness_m`` outside
+        0.1 mm-0.5 m.
+
     Examples
     --------
     SPEC item 2 check: water at 1482.346 m/s, a 1 cm sample at 1540 m/s.
@@ -143,7 +222,18 @@ def speed_of_sound(delay_s, thickness_m, water_speed, setup="through"):
             f"got delay_s = {_fmt(dt)} s; check the sign convention "
             f"(t_sample - t_water), the thickness and the set-up"
         )
-    return scalar_or_array(cw / denom)
+    _check_water_speed(cw)
+    _check_thickness_m(thickness_m)
+    c = cw / denom
+    lo, hi = PLAUSIBLE_SAMPLE_SPEED
+    bad = (c < lo) | (c > hi)
+    if np.any(bad):
+        warn_implausible(
+            f"speed_of_sound: delay_s = {_fmt(np.broadcast_to(dt, c.shape)[bad] if c.ndim else dt)} s gives "
+            f"{_fmt(c[bad] if c.ndim else c)} m/s ({setup} set-up, L = {_fmt(path)} m), outside the plausible "
+            f"{lo:g}-{hi:g} m/s of tissues and phantoms: was the delay given in us or ms instead of s "
+            f"(-0.25 us is -0.25e-6 s), or the thickness in mm instead of m?")
+    return scalar_or_array(c)
 
 
 def expected_delay(speed, thickness_m, water_speed, setup="through"):
@@ -178,6 +268,9 @@ def expected_delay(speed, thickness_m, water_speed, setup="through"):
     c = positive(speed, "speed", "m/s")
     path, _ = _path_length(thickness_m, setup)
     cw = positive(water_speed, "water_speed", "m/s")
+    _check_sample_speed(c)
+    _check_water_speed(cw)
+    _check_thickness_m(thickness_m)
     return scalar_or_array(path * (1.0 / c - 1.0 / cw))
 
 
@@ -213,6 +306,13 @@ def attenuation(ratio, thickness_cm, *, kind):
     float or numpy.ndarray
         Attenuation in dB/cm (positive for a loss).
 
+    Warns
+    -----
+    PlausibilityWarning
+        ``ratio`` above 1 (the sample would pass more than water does: the
+        attenuation comes out negative; sample and water swapped?), or
+        ``thickness_cm`` outside 0.01-50 cm.
+
     Notes
     -----
     The substitution method measures the sample's attenuation *in excess of
@@ -234,7 +334,15 @@ def attenuation(ratio, thickness_cm, *, kind):
     r = positive(ratio, "ratio", "sample/water spectral ratio")
     d = positive(thickness_cm, "thickness_cm", "cm")
     factor = 20.0 if kind == "amplitude" else 10.0
-    return scalar_or_array(-(factor / d) * np.log10(r))
+    a = -(factor / d) * np.log10(r)
+    if np.any(r > 1.0):
+        shown = r if r.ndim == 0 else r[r > 1.0]
+        warn_implausible(
+            f"attenuation: ratio = {_fmt(shown)} is above 1, so the sample would pass more than the water path "
+            f"and the attenuation comes out negative ({_fmt(np.min(a))} dB/cm); ratio must be sample / water "
+            f"(A/A0): were the two recordings swapped?")
+    _check_thickness_cm(thickness_cm)
+    return scalar_or_array(a)
 
 
 @dataclass(frozen=True)
@@ -304,6 +412,7 @@ class PowerLawFit:
 
 def _fit_inputs(frequency_hz, attenuation_db_per_cm):
     f = positive(frequency_hz, "frequency_hz", "Hz")
+    _check_frequency(f)
     a = as_array(attenuation_db_per_cm, "attenuation_db_per_cm", "dB/cm")
     f = np.atleast_1d(f)
     a = np.atleast_1d(a)
@@ -457,7 +566,25 @@ def impedance(density, speed):
     """
     rho = positive(density, "density", "kg/m^3")
     c = positive(speed, "speed", "m/s")
+    _check_any_speed(c)
+    rho_b, c_b = np.broadcast_arrays(rho, c)
+    slip = (rho_b < 20.0) & (c_b > 1000.0)
+    if np.any(slip):
+        warn_implausible(
+            f"impedance: density = {_fmt(rho_b[slip] if rho_b.ndim else rho_b)} kg/m^3 with a speed of "
+            f"{_fmt(c_b[slip] if c_b.ndim else c_b)} m/s: a gas's density with a liquid's or solid's speed; "
+            f"was the density given in g/cm^3 (1.043 g/cm^3 is 1043 kg/m^3)?")
+    warn_unless_within(rho, "density", 0.05, 25000.0, "kg/m^3",
+                       "densities lie between about 0.1 kg/m^3 (light gases) and 22600 kg/m^3 (osmium)")
     return scalar_or_array(rho * c)
+
+
+def _check_impedance_ratio(a, b) -> None:
+    ratio = np.maximum(a / b, b / a)
+    if np.any(ratio > 1e5):
+        warn_implausible(
+            f"z1 and z2 differ by a factor of {_fmt(np.max(ratio))}, more than any pair of media (tissue to air "
+            f"is about 4000): were they given in different units (MRayl and Pa*s/m)?")
 
 
 def _coefficient_kind(kind: str) -> str:
@@ -501,6 +628,7 @@ def reflection_coefficient(z1, z2, kind="pressure"):
     kind = _coefficient_kind(kind)
     a = positive(z1, "z1", "Pa*s/m")
     b = positive(z2, "z2", "Pa*s/m")
+    _check_impedance_ratio(a, b)
     r = (b - a) / (b + a)
     return scalar_or_array(r if kind == "pressure" else r * r)
 
@@ -535,6 +663,7 @@ def transmission_coefficient(z1, z2, kind="pressure"):
     kind = _coefficient_kind(kind)
     a = positive(z1, "z1", "Pa*s/m")
     b = positive(z2, "z2", "Pa*s/m")
+    _check_impedance_ratio(a, b)
     if kind == "pressure":
         return scalar_or_array(2.0 * b / (a + b))
     return scalar_or_array(4.0 * a * b / (a + b) ** 2)
@@ -566,6 +695,11 @@ def backscatter(ratio):
     20.0
     """
     r = positive(ratio, "ratio", "I/I0 power ratio")
+    if np.any(r > 1.0):
+        shown = r if r.ndim == 0 else r[r > 1.0]
+        warn_implausible(
+            f"backscatter: ratio = {_fmt(shown)} is above 1: the sample would scatter back more than the plane "
+            f"reference reflector returns; ratio must be I / I0 (sample / reference): were they swapped?")
     return scalar_or_array(-10.0 * np.log10(r))
 
 
@@ -603,6 +737,8 @@ def wavelength(speed, frequency_hz):
     """
     c = positive(speed, "speed", "m/s")
     f = positive(frequency_hz, "frequency_hz", "Hz")
+    _check_any_speed(c)
+    _check_frequency(f)
     return scalar_or_array(c / f)
 
 
@@ -647,6 +783,8 @@ def near_field_distance(diameter_m, frequency_hz, speed):
     81.17
     """
     D = positive(diameter_m, "diameter_m", "m")
+    warn_unless_within(D, "diameter_m", 1e-4, 0.2, "m",
+                       "an aperture diameter in metres is expected (10 mm is 0.01 m): was it given in mm?")
     lam = wavelength(speed, frequency_hz)
     return scalar_or_array(D * D / (4.0 * np.asarray(lam)))
 
@@ -678,6 +816,8 @@ def near_field_aperture(near_field_m, frequency_hz, speed):
     4.43
     """
     n = positive(near_field_m, "near_field_m", "m")
+    warn_unless_within(n, "near_field_m", 1e-4, 10.0, "m",
+                       "a near-field length in metres is expected (26.4 mm is 0.0264 m): was it given in mm?")
     lam = wavelength(speed, frequency_hz)
     return scalar_or_array(np.sqrt(4.0 * np.asarray(lam) * n))
 

@@ -76,8 +76,11 @@ def test_ethanol_speed_round_trip(capsys):
 
 
 def test_ethanol_needs_exactly_one_target(capsys):
-    assert main(["ethanol"]) == 2
-    assert "exactly one" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exc:
+        main(["ethanol"])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert "exactly one" in err and err.startswith("usage: phantomkit ethanol")
 
 
 def test_recipe_scaled_json(capsys):

@@ -46,28 +46,33 @@ def test_soft_tissue_gel_hits_1561_and_054_near_the_top():
 
 
 def test_distance_is_the_documented_normalised_distance():
-    p = plan("soft tissue")
+    p = plan("soft tissue", use="any")
     for c in p.candidates:
-        sq, n_unknown = 0.0, 0
+        sq, n_penalised = 0.0, 0
         for q, t in (("speed_m_per_s", 1561.0), ("attenuation_db_per_cm_mhz", 0.54)):
             v = getattr(c, q)
             if v is None:
-                n_unknown += 1
+                n_penalised += 1
                 continue
             if isinstance(v, tuple):
                 err = 0.0 if v[0] <= t <= v[1] else min(abs(v[0] - t), abs(v[1] - t))
             else:
                 err = v - t
             sq += (err / SCALES[q]) ** 2
-        assert c.distance == pytest.approx(math.sqrt(sq + n_unknown * UNKNOWN_PENALTY ** 2))
-    d = [c.distance for c in p.candidates]
-    assert d == sorted(d)
+            n_penalised += c.prediction(q).basis == "extrapolated"
+        assert c.distance == pytest.approx(math.sqrt(sq + n_penalised * UNKNOWN_PENALTY ** 2))
+    # sorted by distance within each tier (data first, then unknown/extrapolated, then no amounts)
+    tiers = [c.tier for c in p.candidates]
+    assert tiers == sorted(tiers)
+    for tier in set(tiers):  # fewer unknown or extrapolated quantities first, then by distance
+        d = [(len(c.unknown) + len(c.extrapolated), c.distance) for c in p.candidates if c.tier == tier]
+        assert d == sorted(d)
     # hand check: the evaporated-milk phantoms (1540, 0.54) are 21 m/s off -> 2.1
     liq = by_name(p, "evaporated-milk-liquid")[0]
     assert liq.distance == pytest.approx(2.1)
     assert liq.off == ("speed 21 m/s below target (1540 vs 1561 m/s)",)
     assert any("design target" in x for x in liq.caveats)
-    # hand check with the documented scales (10 m/s, 0.1 dB/(cm MHz)): water at 25 C
+    # hand check with the documented scales (10 m/s, 0.1 dB/(cm MHz)): water at 25 C (use="any": a liquid)
     # (1496.70 m/s, SPEC item 6; 0.0022 dB/(cm MHz), Table 1) against 1561 / 0.54
     w = by_name(p, "water")[0]
     expected = math.hypot((1496.70 - 1561) / 10, (0.0022 - 0.54) / 0.1)  # = 8.38
@@ -77,7 +82,7 @@ def test_distance_is_the_documented_normalised_distance():
 
 
 def test_off_says_what_and_which_direction():
-    p = plan("soft tissue")
+    p = plan("soft tissue", use="any")
     w = by_name(p, "water")[0]
     assert "speed 64 m/s below target" in w.off[0]
     assert "attenuation 0.54 dB/(cm MHz) below target" in w.off[1]
@@ -88,7 +93,7 @@ def test_off_says_what_and_which_direction():
 
 
 def test_speed_target_water_ethanol_reproduces_it():
-    p = plan(speed_m_per_s=1560)
+    p = plan(speed_m_per_s=1560, use="liquid-bath")
     we = by_name(p, "water-ethanol")[0]
     f = float(we.recipe.quantity("ethanol_fraction"))
     # second method: the ethanol module's forward model gives the target back
@@ -97,19 +102,21 @@ def test_speed_target_water_ethanol_reproduces_it():
     e, wml = float(we.recipe.ingredient("ethanol").amount), float(we.recipe.ingredient("water").amount)
     assert e / (e + wml) == pytest.approx(f) and e + wml == pytest.approx(1000.0)
     assert we.distance == pytest.approx(0.0, abs=1e-6) and we.off == ()
-    assert p.best.distance == pytest.approx(0.0, abs=1e-6)
+    assert p.best is we and p.feasible
 
 
 def test_water_ethanol_follows_temp_c_and_unreachable_speeds():
-    p = plan(speed_m_per_s=1550, temp_c=20)
+    p = plan(speed_m_per_s=1550, temp_c=20, use="liquid-bath")
     we = by_name(p, "water-ethanol")[0]
     assert ethanol.sound_speed(float(we.recipe.quantity("ethanol_fraction")), 20.0) == pytest.approx(1550, abs=1e-6)
     w = by_name(p, "water")[0]
     assert w.speed_m_per_s == pytest.approx(water.sound_speed(20.0))
-    # below pure water's speed: 0 % ethanol; far above the maximum: the maximum, with a warning noted
-    low = by_name(plan(speed_m_per_s=1450), "water-ethanol")[0]
-    assert float(low.recipe.quantity("ethanol_fraction")) == 0.0
-    high = by_name(plan(speed_m_per_s=1700), "water-ethanol")[0]
+    # below pure water's speed: 0 % ethanol is pure water, listed once (as water), with a note;
+    # far above the maximum: the maximum, with a warning noted
+    low = plan(speed_m_per_s=1450, use="liquid-bath")
+    assert not by_name(low, "water-ethanol") and len(by_name(low, "water")) == 1
+    assert any("listed once" in n for n in low.notes)
+    high = by_name(plan(speed_m_per_s=1700, use="liquid-bath"), "water-ethanol")[0]
     assert float(high.recipe.quantity("ethanol_fraction")) == pytest.approx(ethanol.peak_fraction(25.0))
     assert any("below target" in x for x in high.off)
     assert any("model warning" in x for x in high.caveats)
@@ -135,7 +142,7 @@ def test_elasticity_between_rows_is_interpolated_and_flagged():
     assert best.recipe.params["agar_pct"] == 2 + 2 * Fraction(17, 40)
     assert best.elasticity_kpa == pytest.approx(50)
     assert any("interpolated" in x for x in best.caveats)
-    p = plan(elasticity_kpa=200)  # beyond the table: its stiffest row, 83 kPa short
+    p = plan(elasticity_kpa=200, use="any")  # beyond the table: its stiffest row, 83 kPa short
     top = by_name(p, "agar-gelatin")[0]
     assert top.recipe.params == {"gelatin_pct": 15, "agar_pct": 5}
     assert top.off == ("elasticity 83 kPa below target (117 vs 200 kPa)",)
@@ -174,15 +181,25 @@ def test_silicone_is_ranked_but_flagged():
     sil = by_name(p, "silicone")
     assert sil and all(not c.recommended for c in sil)
     assert all(any("NOT RECOMMENDED" in x for x in c.caveats) for c in sil)
-    assert all(c.rank > 10 for c in sil)
+    # no amounts in the source (tier 2) and not recommended: after every other candidate
+    assert all(c.tier == 2 and "NOT RECOMMENDED" in c.flags for c in sil)
+    others = [c.rank for c in p.candidates if c.name != "silicone"]
+    assert min(c.rank for c in sil) > max(others)
     assert "NOT RECOMMENDED" in str(p)
 
 
 def test_extrapolation_is_flagged():
     p = plan("muscle")  # 1.09 dB/(cm MHz): graphite beyond the source's 0.073 g/cm^3
-    gel = [c for c in by_name(p, "gelatin") if "graphite" in dict(c.recipe.additives)][0]
+    graphite = [c for c in by_name(p, "gelatin") if "graphite" in dict(c.recipe.additives)]
+    gel = [c for c in graphite if c.limit == "extrapolated"][0]
     assert gel.attenuation_db_per_cm_mhz == pytest.approx(1.09)
     assert any(x.startswith("extrapolated") for x in gel.caveats)
+    # by hand: 0.073 * (1.09 - 0.12) / (0.54 - 0.12) = 0.1686 g/cm^3, 2.3x the source's amount
+    assert float(dict(gel.recipe.additives)["graphite"]) == pytest.approx(0.073 * 0.97 / 0.42)
+    assert gel.tier == 1 and "2.3x" in gel.warnings[0]
+    bounded = [c for c in graphite if c.limit == "bounded"][0]
+    assert dict(bounded.recipe.additives)["graphite"] == Fraction("0.073")
+    assert bounded.attenuation_db_per_cm_mhz == pytest.approx(0.54) and bounded.rank < gel.rank
     # the Metamucil variant cannot go beyond 0.54: 0.55 below target
     met = [c for c in by_name(p, "gelatin") if "metamucil" in dict(c.recipe.additives)][0]
     assert met.off == ("attenuation 0.55 dB/(cm MHz) below target (0.54 vs 1.09 dB/(cm MHz))",)

@@ -16,7 +16,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from phantomkit import ethanol, recipes, tables, water
+from phantomkit import ValidityWarning, ethanol, recipes, tables, water
 from phantomkit.recipes import Recipe, get
 
 ALL = ["water", "water-ethanol", "gelatin", "agar", "agar-gelatin", "agar-gelatin-inclusion",
@@ -263,7 +263,8 @@ def test_gelatin_metamucil_and_graphite():
     gr = g.with_additive("graphite")  # 0.073 g/cm^3 x 1000 cm^3 = 73 g
     assert amt(gr, "graphite") == 73 and gr.expected.attenuation_db_per_cm_mhz == pytest.approx(0.54)
     assert not gr.expected.extrapolated
-    far = g.with_additive("graphite", 0.2311)  # near the 1.45 maximum, beyond the source's amount
+    with pytest.warns(ValidityWarning, match="graphite 0.2311 g/cm³ lies outside"):
+        far = g.with_additive("graphite", 0.2311)  # near the 1.45 maximum, beyond the source's amount
     assert far.expected.attenuation_db_per_cm_mhz == pytest.approx(0.12 + 0.42 * 0.2311 / 0.073)
     assert far.expected.attenuation_db_per_cm_mhz <= 1.45 and far.expected.extrapolated
     with pytest.raises(ValueError, match="alternatives"):
@@ -437,7 +438,8 @@ def test_magnesium_silicate_additives():
     for add in ("n-propanol", "magnesium", "tetrasodium pyrophosphate"):
         assert m.with_additive(add).expected.speed_m_per_s == pytest.approx(1520)
     assert m.with_additive("graphite").expected.attenuation_db_per_cm_mhz == pytest.approx(0.52)
-    assert m.with_additive("graphite", 9.375).expected.attenuation_db_per_cm_mhz == pytest.approx(0.94)
+    with pytest.warns(ValidityWarning, match="graphite 9.4 g per 100 g lies outside"):
+        assert m.with_additive("graphite", 9.375).expected.attenuation_db_per_cm_mhz == pytest.approx(0.94)
     with pytest.raises(ValueError, match="alternatives"):
         m.with_additive("n-propanol").with_additive("tspp")
     assert m.with_additive("graphite").ingredient("graphite").unit == "g per 100 g magnesium silicate"

@@ -72,6 +72,7 @@ def test_unknown_setup_suggests():
         tank.speed_of_sound(-1e-7, 0.01, CW, setup="pulse-eco")
 
 
+@pytest.mark.filterwarnings("ignore::phantomkit.PlausibilityWarning")  # boundary values
 def test_too_negative_delay_rejected():
     # 1 + c_w dt / d <= 0  <=>  dt <= -d / c_w
     limit = -0.01 / CW
@@ -107,6 +108,7 @@ def test_water_speed_validated():
         tank.speed_of_sound("fast", 0.01, CW)
 
 
+@pytest.mark.filterwarnings("ignore::phantomkit.PlausibilityWarning")  # wide property ranges on purpose
 @settings(max_examples=200, deadline=None)
 @given(
     c=st.floats(300.0, 5000.0),
@@ -334,6 +336,7 @@ def test_coefficient_kind_aliases_and_errors():
         tank.transmission_coefficient(1, 0)
 
 
+@pytest.mark.filterwarnings("ignore::phantomkit.PlausibilityWarning")  # wide property ranges on purpose
 @settings(max_examples=200, deadline=None)
 @given(z1=st.floats(1e2, 1e8), z2=st.floats(1e2, 1e8))
 def test_energy_conservation_and_continuity(z1, z2):
@@ -353,6 +356,7 @@ def test_energy_conservation_and_continuity(z1, z2):
 # eq. (4)
 # ---------------------------------------------------------------------------
 
+@pytest.mark.filterwarnings("ignore::phantomkit.PlausibilityWarning")  # ratio 2 on purpose
 def test_backscatter_values():
     assert tank.backscatter(0.01) == pytest.approx(20.0)
     assert tank.backscatter(1.0) == 0.0
@@ -366,6 +370,7 @@ def test_backscatter_values():
 # eqs. (5), (6)
 # ---------------------------------------------------------------------------
 
+@pytest.mark.filterwarnings("ignore::phantomkit.PlausibilityWarning")  # the source's 8e-6 Hz on purpose
 def test_wavelength_spec_item3():
     # 1484 m/s at 8 MHz (not 8e-6 Hz): 1484 / 8e6 = 1.855e-4 m = 0.1855 mm
     assert tank.wavelength(1484.0, 8e6) == pytest.approx(1.855e-4, rel=1e-12)
@@ -403,6 +408,7 @@ def test_near_field_validated():
         tank.near_field_distance(0.01, 5e6, 0)
 
 
+@pytest.mark.filterwarnings("ignore::phantomkit.PlausibilityWarning")  # wide property ranges on purpose
 @settings(max_examples=100, deadline=None)
 @given(D=st.floats(1e-4, 0.2), f=st.floats(1e5, 5e7), c=st.floats(300, 4000))
 def test_near_field_round_trip(D, f, c):

@@ -301,13 +301,20 @@ def test_ethanol_curves_and_render():
 
 def test_plan_table_and_render_plan():
     df = ph.plan_table("soft tissue", top=3)
-    assert len(df) == 3 and (df["distance"] == 0).all()
+    assert len(df) == 3 and (df["distance"] == 0).all() and df["fits"].all()
     assert df["recipe"].iloc[0] in ("gelatin", "agar")
     rep = ph.render_plan("Liver", volume_l=0.5)
     assert isinstance(rep, ph.Report)
     assert "Plan for Liver" in rep and "Shopping list" in rep and "(0.5 l)" in rep
-    assert "NOTE" not in rep
-    assert "NOTE" in ph.render_plan("Bone, Cortical")                  # no recipe comes close
+    assert "FEASIBLE:" in rep and "NOT FEASIBLE" not in rep
+    # what the CLI prints and the widget used to hide: the straight-line caveat, the flammable note
+    assert "straight line is an assumption" in rep and "flammable" in rep
+    assert "room-temperature values" in rep                           # the temperature note
+    bone = ph.render_plan("Bone, Cortical")                            # no recipe comes close
+    assert "NOT FEASIBLE: No recipe of the source reaches speed 3476 m/s" in bone
+    assert "Not suitable for needle: water" in bone and "magnesium-silicate" in bone
+    liquid = ph.render_plan("Soft Tissue", use="liquid-bath")
+    assert "Use: liquid-bath" in liquid and "evaporated-milk-liquid" in liquid
     assert repr(rep) == str(rep) and rep._repr_html_().startswith("<pre")
 
 
@@ -323,6 +330,8 @@ def test_phantoms_explorers_react():
     assert "Plan for Breast" in rep
     rep = _explorer_reacts(ex, "volume_l", 3.0)
     assert "(3 l)" in rep
+    rep = _explorer_reacts(ex, "use", "any")
+    assert "Use: any" in rep
 
 
 def test_check_02_1():
@@ -358,10 +367,16 @@ def test_check_02_2():
 
 
 def test_check_02_3():
-    assert check_ok(ph.check_02_3("gelatin"))
-    assert check_ok(ph.check_02_3("Gelatine"))                        # alias
+    # by hand: agar's n-propanol lever reaches breast's 1510 m/s at 10.7 + (1510 - 1540) / 5 = 4.7 % v/v
+    # (attenuation 0.54, 0.21 short: distance 2.1); gelatin cannot go below 1520 m/s (distance
+    # sqrt(1^2 + 2.1^2) = 2.33), so agar is the first needle-phantom candidate
+    c = ph.check_02_3("agar")
+    assert check_ok(c) and "4.7 % v/v" in c.message and "NOT feasible" in c.message
+    assert check_ok(ph.check_02_3("Agar phantom"))                   # alias
     assert "thixotropic" in ph.check_02_3("magnesium silicate").message
-    assert "ranks" in ph.check_02_3("agar").message
+    assert "ranks 2" in ph.check_02_3("gelatin").message and "10 m/s above" in ph.check_02_3("gelatine").message
+    assert "not suitable for a needle phantom" in ph.check_02_3("water").message
+    assert "no speed or attenuation" in ph.check_02_3("agar-gelatin").message
     assert "NOT RECOMMENDED" in ph.check_02_3("silicone").message
     assert "not a recipe" in ph.check_02_3("jelly").message
     assert not ph.check_02_3(42).ok

@@ -40,6 +40,7 @@ from matplotlib.patches import Rectangle
 
 from phantomkit import ethanol, recipes, tables
 from phantomkit._validate import ValidityWarning
+from phantomkit import planner as _planner
 from phantomkit.planner import plan
 from phantomkit.teaching import Check, Explorer, as_number, check_number, first_mistake, near, not_answered
 
@@ -411,12 +412,14 @@ def make_ethanol_explorer(ethanol_pct: float = 7.2, temp_c: float = 25.0, volume
 
 # ---------------------------------------------------------------- planner
 
-PLAN_COLUMNS = ["rank", "recipe", "settings", "speed_min_m_per_s", "speed_max_m_per_s",
-                "attenuation_min_db_per_cm_mhz", "attenuation_max_db_per_cm_mhz", "distance", "recommended"]
+PLAN_COLUMNS = ["rank", "recipe", "settings", "speed_min_m_per_s", "speed_max_m_per_s", "speed_unc_m_per_s",
+                "attenuation_min_db_per_cm_mhz", "attenuation_max_db_per_cm_mhz", "attenuation_unc_db_per_cm_mhz",
+                "distance", "tier", "fits", "flags", "recommended"]
+USES = ("needle", "liquid-bath", "any")
 
 
 def plan_table(tissue: str = "Soft Tissue", volume_l: float = 1.0, temp_c: float = 25.0,
-               top: int | None = 8) -> pd.DataFrame:
+               top: int | None = 8, use: str = "needle") -> pd.DataFrame:
     """The planner's ranking for a tissue of Table 1 as a DataFrame (best first).
 
     Parameters
@@ -426,9 +429,11 @@ def plan_table(tissue: str = "Soft Tissue", volume_l: float = 1.0, temp_c: float
     volume_l : float, optional
         Volume to make, litres.
     temp_c : float, optional
-        Phantom temperature (water and water-ethanol), C.
+        Phantom temperature (water and water-ethanol; the sheet's use steps), C.
     top : int or None, optional
         Number of rows (None: all).
+    use : {"needle", "liquid-bath", "any"}, optional
+        What the phantom is for (:func:`phantomkit.plan`).
 
     Returns
     -------
@@ -437,60 +442,75 @@ def plan_table(tissue: str = "Soft Tissue", volume_l: float = 1.0, temp_c: float
     """
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ValidityWarning)
-        df = plan(tissue, temp_c=temp_c, volume_l=volume_l).to_frame()[PLAN_COLUMNS]
+        df = plan(tissue, temp_c=temp_c, volume_l=volume_l, use=use).to_frame()[PLAN_COLUMNS]
     return df if top is None else df.head(int(top))
 
 
 def render_plan(tissue: str = "Soft Tissue", volume_l: float = 1.0, temp_c: float = 25.0,
-                top: int = 6) -> Report:
-    """Widget callback: the planner's top candidates and the best recipe scaled to ``volume_l``.
+                top: int = 6, use: str = "needle") -> Report:
+    """Widget callback: the plan's verdict, its top candidates and the best one's fabrication sheet.
+
+    Shows the same information as the command line (``phantomkit plan TISSUE --use USE --sheet text``):
+    whether anything fits (FEASIBLE / NOT FEASIBLE and why), the recipes not
+    suitable for the use, the temperature note, a ranking table with
+    uncertainties and flags (UNKNOWN, EXTRAPOLATED, no amounts, NOT
+    RECOMMENDED), what is still off, the best candidate's warnings, caveats
+    (e.g. that an amount is a straight-line guess) and safety notes (e.g.
+    that n-propanol is flammable), and its fabrication sheet at
+    ``volume_l`` litres (shopping list, steps with their safety notes, use
+    and storage).
 
     Returns
     -------
     Report
-        The target, a ranking table (``top`` rows), what is still off for the
-        best candidate, its shopping list and steps at ``volume_l`` litres.
     """
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ValidityWarning)
-        p = plan(tissue, temp_c=temp_c, volume_l=volume_l)
-    df = p.to_frame().head(int(top))
+        p = plan(tissue, temp_c=temp_c, volume_l=volume_l, use=use)
+    cands = p.candidates[:int(top)]
 
-    def rng(lo, hi, fmt):
-        if pd.isna(lo):
-            return "?"
-        return format(lo, fmt) if lo == hi else f"{format(lo, fmt)}-{format(hi, fmt)}"
+    def cell(c, q):
+        pr = c.prediction(q)
+        if pr is None:
+            return ""
+        return _planner._fmt_with_unc(pr)
 
     show = pd.DataFrame({
-        "#": df["rank"], "recipe": df["recipe"],
-        "settings": [s if len(s) <= 46 else s[:45] + "…" for s in df["settings"]],
-        "speed m/s": [rng(a, b, ".0f") for a, b in zip(df["speed_min_m_per_s"], df["speed_max_m_per_s"])],
-        "att. dB/(cm MHz)": [rng(a, b, ".2f") for a, b in zip(df["attenuation_min_db_per_cm_mhz"],
-                                                              df["attenuation_max_db_per_cm_mhz"])],
-        "distance": df["distance"].round(2)})
+        "#": [c.rank for c in cands], "recipe": [c.name for c in cands],
+        "settings": [(s if len(s) <= 40 else s[:39] + "…") for s in ("; ".join(c.settings) or "as in the source"
+                                                                    for c in cands)],
+        "speed m/s": [cell(c, "speed_m_per_s") for c in cands],
+        "att. dB/(cm MHz)": [cell(c, "attenuation_db_per_cm_mhz") for c in cands],
+        "distance": [round(c.distance, 2) for c in cands],
+        "flags": [", ".join(c.flags) for c in cands]})
+    head = p.to_text(top=0).splitlines()[:3]
+    lines = head[:1] + head[1:3] + [""]
+    if p.excluded:
+        lines += [f"Not suitable for {p.use}: " + "; ".join(f"{n} ({w})" for n, w in p.excluded), ""]
+    lines += [f"Note: {n}" for n in p.notes] + ([""] if p.notes else [])
+    lines += [show.to_string(index=False) if cands else "(no candidate)", ""]
+    if not cands:
+        return Report("\n".join(lines))
     best = p.best
-    lines = [str(p).splitlines()[0], "", show.to_string(index=False), "",
-             f"Best: {best.recipe.title}",
-             "Still off: " + ("; ".join(best.off) if best.off else "nothing (on target)"),
-             ""]
-    if best.unknown:
-        lines += [f"NOTE: the source gives no {' or '.join(best.unknown)} for {best.name}; it ranks first only "
-                  "because every recipe with known values is further off (an unknown quantity costs 3 scale "
-                  "units). Measure it before relying on it.", ""]
-    elif best.distance > 5:
-        lines += ["NOTE: even the best candidate is far from the target (distance > 5): no recipe of the "
-                  "source mimics this tissue.", ""]
-    lines += [best.recipe.shopping_list(), "", best.recipe.step_list()]
+    lines += [f"Best: {best.recipe.title}  [{best.status}]",
+              "Still off: " + ("; ".join(best.off) if best.off else "nothing (on target)"), ""]
+    if best.warnings:
+        lines += ["WARNINGS:"] + [f"  ! {x}" for x in best.warnings] + [""]
+    if best.caveats:
+        lines += ["Caveats:"] + [f"  - {x}" for x in best.caveats] + [""]
+    lines.append(str(p.sheet()))
     return Report("\n".join(lines))
 
 
-def make_planner_explorer(tissue: str = "Soft Tissue", volume_l: float = 1.0, temp_c: float = 25.0) -> Explorer:
-    """Target-tissue dropdown, volume and temperature bound to :func:`render_plan`."""
+def make_planner_explorer(tissue: str = "Soft Tissue", volume_l: float = 1.0, temp_c: float = 25.0,
+                          use: str = "needle") -> Explorer:
+    """Target-tissue and use dropdowns, volume and temperature bound to :func:`render_plan`."""
     import ipywidgets as w
 
     return Explorer(render=render_plan, controls={
         "tissue": w.Dropdown(options=tables.tissue_names(), value=tables.tissue(tissue).name,
                              description="tissue"),
+        "use": w.Dropdown(options=list(USES), value=use, description="use"),
         "volume_l": w.BoundedFloatText(value=volume_l, min=0.05, max=50, step=0.05, description="volume (l)"),
         "temp_c": w.FloatSlider(value=temp_c, min=15, max=35, step=0.5, description="T (°C)",
                                 continuous_update=False)})
@@ -501,7 +521,7 @@ def make_planner_explorer(tissue: str = "Soft Tissue", volume_l: float = 1.0, te
 EX1 = {"speed_m_per_s": 1550.0, "temp_c": 22.0, "volume_l": 0.75}
 EX2 = {"diameter_cm": 10.0, "height_cm": 15.0, "recipe": "agar-gelatin", "agar_g": 20.0, "gelatin_g": 110.0,
        "base_volume_l": 2.0}
-EX3 = {"tissue": "Breast", "excluded": ("magnesium-silicate",)}
+EX3 = {"tissue": "Breast", "use": "needle"}
 
 
 
@@ -590,37 +610,51 @@ def _canonical(name: str) -> str | None:
 
 
 def check_02_3(answer) -> Check:
-    """Exercise 3: the best recipe for a *moulded* breast phantom.
+    """Exercise 3: the recipe to make for a breast *needle* phantom.
 
-    The reference comes from the package (the exercise is "use the
-    planner"): the first candidate of ``plan("breast")`` that is not
-    magnesium silicate, which thesis section 3.10 calls thixotropic, "not
-    suitable for mold applications". That is gelatin (with graphite).
+    The reference comes from the package (the exercise is "use the planner
+    and read its answer"): the first candidate of ``plan("breast")``, whose
+    default use is a needle phantom (a mouldable gel or solid that holds a
+    needle track). That is agar with n-propanol 4.7 % v/v, 1510 m/s, but
+    0.21 dB/(cm MHz) short of breast's attenuation: the plan is not
+    feasible, and says so. Wrong answers are explained: magnesium silicate
+    (thixotropic, not mouldable, section 3.10) and the liquids are not
+    suitable; agar-gelatin's speed and attenuation are not known;
+    paraffin and silicone have no amounts in the source (and silicone is
+    not recommended); the others rank lower.
     """
     if not_answered(answer):
-        return Check(False, "no answer yet: set answer_3 to a recipe name, e.g. 'agar'.")
+        return Check(False, "no answer yet: set answer_3 to a recipe name, e.g. 'gelatin'.")
     if not isinstance(answer, str):
-        return Check(False, f"give the recipe's name as a string (e.g. 'agar'), got {type(answer).__name__}.")
+        return Check(False, f"give the recipe's name as a string (e.g. 'gelatin'), got {type(answer).__name__}.")
     name = _canonical(answer)
     if name is None:
         return Check(False, f"{answer!r} is not a recipe name; names: {', '.join(recipes.names())}.")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ValidityWarning)
-        p = plan(EX3["tissue"])
-    usable = [c for c in p.candidates if c.name not in EX3["excluded"] and c.recommended]
-    best = usable[0]
-    ties = {c.name for c in usable if abs(c.distance - best.distance) < 1e-9}
-    if name in ties:
-        return Check(True, f"{name}: rank {best.rank} ({'; '.join(best.settings) or 'as in the source'}), "
-                           f"distance {best.distance:.2f}: " + ("; ".join(best.off) or "on target") + ".")
-    if name in EX3["excluded"]:
-        return Check(False, "magnesium silicate ranks first, but the source (section 3.10) says it is "
-                            "thixotropic: it flows when agitated and is not suitable for moulds.")
+        p = plan(EX3["tissue"], use=EX3["use"])
+    best = p.best
+    if name == best.name:
+        return Check(True, f"{name}: rank 1 ({'; '.join(best.settings) or 'as in the source'}), distance "
+                           f"{best.distance:.2f}: " + ("; ".join(best.off) or "on target") + ". Note that the plan "
+                           f"is {'feasible' if p.feasible else 'NOT feasible'}: {p.verdict}")
+    why_excluded = dict(p.excluded)
+    if name in why_excluded:
+        extra = (" Section 3.10: magnesium silicate is thixotropic (it flows when agitated) and 'not suitable for "
+                 "mold applications'." if name == "magnesium-silicate" else "")
+        return Check(False, f"{name} is not suitable for a needle phantom: {why_excluded[name]}.{extra}")
     mine = [c for c in p.candidates if c.name == name]
     if not mine:
-        return Check(False, f"{name} is not among the planner's candidates for breast.")
+        return Check(False, f"{name} is not among the planner's candidates for breast (the planner does not rank "
+                            "the evaporated-milk base or the cancerous inclusion).")
     c = mine[0]
-    why = "; ".join(c.off) if c.off else "its properties are not known"
-    extra = " It is also NOT RECOMMENDED by the source." if not c.recommended else ""
-    return Check(False, f"{name} ranks {c.rank} (distance {c.distance:.2f}, the best mouldable one has "
+    why = "; ".join(c.off) if c.off else "on target"
+    extra = ""
+    if c.unknown:
+        extra += f" The source gives no {' or '.join(c.unknown)} for it: it ranks after every recipe with data."
+    if not c.recipe.fabrication_ready:
+        extra += " The source gives no amounts for it: it cannot be made from the source."
+    if not c.recommended:
+        extra += " It is also NOT RECOMMENDED by the source."
+    return Check(False, f"{name} ranks {c.rank} (distance {c.distance:.2f}; the first candidate, {best.name}, has "
                         f"{best.distance:.2f}): {why}.{extra}")
