@@ -73,10 +73,10 @@ sys.path.insert(0, str(ROOT))
 
 from scenes import SCENE_VERSION, synthetic_scene  # noqa: E402
 
-from needleloc.candidates import angle_diff_deg  # noqa: E402
+from needleloc.candidates import LineCandidate, angle_diff_deg  # noqa: E402
 from needleloc.evaluate import load_truth  # noqa: E402
 from needleloc.evidence import FEATURE_NAMES  # noqa: E402
-from needleloc.hypotheses import find_hypotheses  # noqa: E402
+from needleloc.hypotheses import find_hypotheses, line_tolerance_px, same_line  # noqa: E402
 from needleloc.io import read_image  # noqa: E402
 from needleloc.preprocess import prepare  # noqa: E402
 from needleloc.score import DEFAULT_MODEL_PATH, ScoreModel, hinge_basis, transform_features  # noqa: E402
@@ -130,7 +130,7 @@ def is_needle(cand, entry, tip, shape) -> bool:
     if angle_diff_deg(cand.angle_deg, math.degrees(math.atan2(d[1], d[0])) % 180.0) > 6.0:
         return False
     nrm = np.array([-u[1], u[0]])
-    tol = max(12.0, 0.02 * math.hypot(*shape))
+    tol = line_tolerance_px(shape)
     if abs(float((0.5 * (cand.start + cand.end) - e) @ nrm)) > tol:
         return False
     s0, s1 = sorted((float((cand.start - e) @ u), float((cand.end - e) @ u)))
@@ -162,6 +162,21 @@ def frames():
         yield "synth", f"synth_{i:03d}", im.image, 0.06, im.truth.entry if has else None, im.truth.tip
 
 
+#: the candidate's segment in the table (px; ``line_tol`` = :func:`needleloc.hypotheses.line_tolerance_px`
+#: of its frame): the report pools the candidates on one line as the localizer does
+GEOMETRY = ("x0", "y0", "x1", "y1", "angle_deg", "line_tol")
+
+
+def _geometry(c, tol) -> dict:
+    return dict(x0=float(c.start[0]), y0=float(c.start[1]), x1=float(c.end[0]), y1=float(c.end[1]),
+                angle_deg=float(c.angle_deg), line_tol=float(tol))
+
+
+def _candidate(r) -> LineCandidate:
+    return LineCandidate(start=np.array([r["x0"], r["y0"]]), end=np.array([r["x1"], r["y1"]]),
+                         angle_deg=r["angle_deg"], votes=0.0, gain=0.0, scale=0)
+
+
 def build_table() -> list[dict]:
     rows = []
     zero = _zero_model()
@@ -172,11 +187,12 @@ def build_table() -> list[dict]:
         for c, ev, why in zip(hyp.candidates, hyp.evidence, hyp.eligible):
             lab = int(has and is_needle(c, entry, tip, img.shape))
             rows.append(dict(set=set_name, frame=f"{set_name}/{name}", has_needle=int(has), label=lab,
-                             eligible=int(not why),
+                             eligible=int(not why), **_geometry(c, hyp.line_tol_px),
                              **{f: float("nan") if ev is None else float(getattr(ev, f)) for f in FEATURE_NAMES}))
         if not hyp.candidates:
             rows.append(dict(set=set_name, frame=f"{set_name}/{name}", has_needle=int(has), label=-1,
-                             eligible=0, **{f: float("nan") for f in FEATURE_NAMES}))
+                             eligible=0, **{k: float("nan") for k in GEOMETRY},
+                             **{f: float("nan") for f in FEATURE_NAMES}))
         if (k + 1) % 50 == 0:
             print(f"  {k + 1} frames", file=sys.stderr)
     TABLE.parent.mkdir(parents=True, exist_ok=True)
@@ -195,7 +211,7 @@ def read_table() -> list[dict]:
             r = dict(r)
             for k in ("has_needle", "label", "eligible"):
                 r[k] = int(r[k])
-            for f in FEATURE_NAMES:
+            for f in FEATURE_NAMES + GEOMETRY:
                 r[f] = float(r[f])
             out.append(r)
     return out
@@ -281,7 +297,16 @@ def fit(rows: list[dict]):
             if ok:
                 p[ok] = model.probabilities([_Row(rs[i]) for i in ok])
         i = int(np.argmax(p)) if len(p) else None
-        found = i is not None and p[i] >= 0.5
+        if i is not None:
+            # the localizer's decision: the probability of the best candidate's line
+            # (needleloc.hypotheses.Hypotheses.line_probability)
+            if "x0" in rs[i]:
+                best = _candidate(rs[i])
+                p_line = sum(float(p[j]) for j in range(len(rs))
+                             if j == i or (p[j] > 0 and same_line(best, _candidate(rs[j]), rs[i]["line_tol"])))
+            else:                                  # rows without geometry (a table of features only)
+                p_line = float(p[i])
+        found = i is not None and p_line >= 0.5
         if rs[0]["has_needle"]:
             d["needle"] += 1
             if f in missed:
@@ -328,7 +353,11 @@ def main(argv=None) -> int:
     ap.add_argument("--from-table", action="store_true", help="refit from data/training/features.csv")
     ap.add_argument("--out", default=str(DEFAULT_MODEL_PATH), help="model JSON to write")
     a = ap.parse_args(argv)
-    rows = read_table() if a.from_table else build_table()
+    if not a.from_table:
+        build_table()
+    # always fitted from the written table: the shipped model is exactly the fit of the shipped
+    # table (its values rounded to 6 digits), which the test suite checks
+    rows = read_table()
     model, report = fit(rows)
     sets = sorted({r["set"] for r in rows})
     model = ScoreModel(features=model.features, transforms=model.transforms, knots=model.knots,

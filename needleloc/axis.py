@@ -181,12 +181,16 @@ def gabor_stage(frame: Frame, candidate: LineCandidate, *, width_factor: float =
     candidate : LineCandidate
     width_factor : float
         Multiplies the frame's Gabor sigma and wavelength (the bank scale that
-        found the candidate).
+        found the candidate); the band's half-width is the frame's
+        (``Scale.band``) or 1.5 of these wavelengths, whichever is wider.
     settings : LocalizerSettings
     """
     sc = frame.scale
     sigma, lambd = sc.sigma * width_factor, sc.lambd * width_factor
-    band = sc.band * width_factor
+    # the band: the frame's, or 1.5 wavelengths of the scaled kernel when that is wider (a
+    # thick shaft); not the frame's floor of 20 px times the factor, which on a coarse
+    # frame reaches a fan's edge 100 px away
+    band = max(sc.band, 1.5 * lambd)
     kr = int(math.ceil(3 * sigma))
     half = int(math.ceil(band)) + kr
     p0, p1 = _strip_span(frame, candidate, max(0.5 * candidate.length_px, 4.0 * lambd))

@@ -31,7 +31,39 @@ from needleloc.region import distance_to_region_edge
 from needleloc.score import ScoreModel, load_model
 from needleloc.settings import DEFAULT_SETTINGS, Hints, LocalizerSettings
 
-__all__ = ["Hypotheses", "find_hypotheses", "bank_factor", "candidate_eligible", "crosses_as_layer"]
+__all__ = ["Hypotheses", "find_hypotheses", "bank_factor", "candidate_eligible", "crosses_as_layer",
+           "same_line", "line_tolerance_px", "LINE_ANGLE_TOL_DEG"]
+
+#: Two candidates lie on one line when their angles differ by at most this (deg) and both ends
+#: of one are within :func:`line_tolerance_px` of the other's line -- the rule by which
+#: ``data/fit_score.py`` labels a candidate as the needle (within 6 deg of the true axis, within
+#: max(12 px, 2 % of the diagonal) of it).
+LINE_ANGLE_TOL_DEG = 6.0
+
+
+def line_tolerance_px(shape) -> float:
+    """Distance (px) within which a candidate lies on a line: max(12 px, 2 % of the frame's diagonal)."""
+    h, w = shape[:2]
+    return max(12.0, 0.02 * float(np.hypot(h, w)))
+
+
+def same_line(a: LineCandidate, b: LineCandidate, tol_px: float, angle_tol_deg: float = LINE_ANGLE_TOL_DEG) -> bool:
+    """Whether segment ``b`` lies on the line of segment ``a`` (angles and both ends of ``b``).
+
+    Parameters
+    ----------
+    a, b : LineCandidate
+    tol_px : float
+        Largest distance of either end of ``b`` from ``a``'s (infinite) line (px).
+    angle_tol_deg : float
+        Largest difference of the two angles, modulo 180 (deg).
+    """
+    d = abs(float(a.angle_deg) - float(b.angle_deg)) % 180.0
+    if min(d, 180.0 - d) > angle_tol_deg:
+        return False
+    u = a.direction
+    nrm = np.array([-u[1], u[0]])
+    return all(abs(float((np.asarray(q, float) - a.start) @ nrm)) <= tol_px for q in (b.start, b.end))
 
 
 @dataclass(frozen=True, eq=False)
@@ -54,6 +86,10 @@ class Hypotheses:
     eligible : tuple of str
         Per candidate: ``""`` when it is scored, else why not
         (:func:`candidate_eligible`).
+    line_tol_px : float
+        :func:`line_tolerance_px` of the frame: how close to the best
+        candidate's line another one must lie to count as the same line
+        (:attr:`line_probability`).
     """
 
     bank: tuple
@@ -62,6 +98,7 @@ class Hypotheses:
     probabilities: np.ndarray
     angle_range_deg: tuple | None = None
     eligible: tuple = ()
+    line_tol_px: float = 12.0
 
     @property
     def best_index(self) -> int | None:
@@ -78,6 +115,42 @@ class Hypotheses:
     def best_probability(self) -> float:
         i = self.best_index
         return 0.0 if i is None else float(self.probabilities[i])
+
+    @property
+    def line_members(self) -> list[int]:
+        """Indices of the scored candidates on the best candidate's line (:func:`same_line`), the best included."""
+        i = self.best_index
+        if i is None:
+            return []
+        b = self.candidates[i]
+        return [j for j, c in enumerate(self.candidates)
+                if j == i or (self.probabilities[j] > 0 and same_line(b, c, self.line_tol_px))]
+
+    @property
+    def line_probability(self) -> float:
+        """Probability that the needle lies on the best candidate's line (what decides ``found``).
+
+        The sum of the probabilities of the candidates on that line: the
+        candidate search can return a shaft twice (at two scales, or in two
+        pieces across a dim stretch), and the score's "which candidate is the
+        needle" probabilities then split between them. The fit
+        (``data/fit_score.py``) maximises the same sum: every candidate on the
+        true axis counts as the needle.
+        """
+        return float(sum(float(self.probabilities[j]) for j in self.line_members))
+
+    @property
+    def line_end(self) -> np.ndarray | None:
+        """The distal end (px) of the best candidate's line: the deepest end, along the best
+        candidate's direction, of the candidates on it (a shaft found in two pieces across a dim
+        stretch ends where the farther piece ends). None without candidates."""
+        i = self.best_index
+        if i is None:
+            return None
+        b = self.candidates[i]
+        u = b.direction
+        ends = [np.asarray(q, float) for j in self.line_members for q in (self.candidates[j].start, self.candidates[j].end)]
+        return max(ends, key=lambda q: float((q - b.start) @ u))
 
     def ranked(self) -> list[int]:
         """Candidate indices by decreasing probability."""
@@ -184,4 +257,4 @@ def find_hypotheses(frame: Frame, hints: Hints = Hints(), *,
     if ok:
         p[ok] = model.probabilities([ev[i] for i in ok])
     return Hypotheses(bank=bank, candidates=cands, evidence=ev, probabilities=p, angle_range_deg=ar,
-                      eligible=why)
+                      eligible=why, line_tol_px=line_tolerance_px(frame.shape))

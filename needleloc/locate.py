@@ -20,8 +20,9 @@ scored as a needle by its evidence (ridge not step, a finite segment whose
 tip lies inside the region, parallel clutter, ...); the best one is refined
 at full resolution by the source's steps (Gabor filter at its angle, median
 7 x 7, entropy-tuned threshold, RANSAC), and the tip found on its ROI by the
-tip probability map (eqs. 27-33). The frame holds a needle when the best
-candidate's calibrated probability reaches ``settings.score.threshold`` and
+tip probability map (eqs. 27-33). The frame holds a needle when the calibrated
+probability of the best candidate's line (the sum over the candidates on it:
+a shaft found twice or in pieces) reaches ``settings.score.threshold`` and
 its visible shaft is at least ``min_length_mm`` long. A frame without a needle is an
 answer (``found=False`` and a reason), not an error.
 
@@ -153,7 +154,8 @@ def decide(frame: Frame, hyp: Hypotheses | None, axis: AxisFit | None, tip: TipE
            stages: Stages | None = None) -> Localization:
     """The final answer from the stages' results (the ``score`` stage).
 
-    Found when the best candidate's probability reaches the threshold, the
+    Found when the probability of the best candidate's line
+    (:attr:`Hypotheses.line_probability`) reaches the threshold, the
     visible shaft is at least ``min_length_mm`` long and it does not cross the
     region like a layer (within ``crossing_max_angle_deg`` of the horizontal,
     its tip and its entry within ``crossing_margin`` shaft widths of the
@@ -176,7 +178,7 @@ def decide(frame: Frame, hyp: Hypotheses | None, axis: AxisFit | None, tip: TipE
         return answer(False, frame.constant)
     if hyp is None or not hyp.candidates:
         return answer(False, "no line-like structure")
-    p = hyp.best_probability
+    p = hyp.line_probability
     if axis is None:
         return answer(False, "no line-like structure (the axis stage found no line)", score=min(p, 0.49))
     angle = float(axis.angle_deg)
@@ -258,7 +260,7 @@ class _Run:
 
     def tip_stage(self):
         self._timed("tip", lambda: setattr(self, "tip", estimate_tip(
-            self.frame, self.axis, candidate_end=self.hyp.best.end, settings=self.settings)))
+            self.frame, self.axis, candidate_end=self.hyp.line_end, settings=self.settings)))
 
     def score(self):
         self._timed("score", self._finish)

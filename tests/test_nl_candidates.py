@@ -10,7 +10,7 @@ from needleloc import synth
 from needleloc.candidates import (CandidateSettings, LineCandidate, angle_diff_deg, angle_in_range,
                                   line_candidates, ridge_bank, ridge_maps)
 from needleloc.preprocess import prepare
-from needleloc.hypotheses import bank_factor
+from needleloc.hypotheses import bank_factor, line_tolerance_px, same_line
 
 
 def _bar(profile, shape=(120, 160)):
@@ -184,3 +184,37 @@ def test_a_region_of_interest_does_not_cut_the_segment():
     far[:40, 560:] = True
     _, none = _cands(s.image, roi_mask=far)
     assert not any(angle_diff_deg(c.angle_deg, 40.0) < 4.0 for c in none)
+
+
+# ----------------------------------------------------------------------------- one line, several candidates
+def _seg(x0, y0, x1, y1):
+    import math as _m
+    return LineCandidate(start=np.array([x0, y0], float), end=np.array([x1, y1], float),
+                         angle_deg=_m.degrees(_m.atan2(y1 - y0, x1 - x0)) % 180.0, votes=0.0, gain=0.0, scale=0)
+
+
+def test_same_line_takes_collinear_pieces_only():
+    a = _seg(100, 100, 300, 200)                      # 26.57 deg
+    assert same_line(a, _seg(320, 212, 400, 250), tol_px=12)        # further along, 2 px off the line
+    assert same_line(a, _seg(150, 125, 250, 175), tol_px=12)        # a piece of it
+    assert not same_line(a, _seg(100, 130, 300, 230), tol_px=12)    # parallel, 27 px below
+    assert not same_line(a, _seg(100, 100, 300, 150), tol_px=12)    # same start, 12.5 deg off
+    assert same_line(a, _seg(100, 130, 300, 230), tol_px=30)        # within a wider tolerance
+
+
+def test_line_probability_pools_the_pieces_of_the_best_line():
+    from needleloc.hypotheses import Hypotheses
+    cands = (_seg(100, 100, 300, 200), _seg(320, 212, 400, 250), _seg(50, 300, 400, 310), _seg(150, 125, 250, 175))
+    p = np.array([0.40, 0.25, 0.30, 0.0])             # the last one is not scored (ineligible)
+    h = Hypotheses(bank=(), candidates=cands, evidence=(None,) * 4, probabilities=p, line_tol_px=12.0)
+    assert h.best_index == 0 and h.best_probability == pytest.approx(0.40)
+    assert h.line_members == [0, 1]                   # the unscored piece does not count
+    assert h.line_probability == pytest.approx(0.65)  # 0.40 + 0.25, not the other line's 0.30
+    np.testing.assert_allclose(h.line_end, [400, 250])  # the farther piece's end
+    empty = Hypotheses(bank=(), candidates=(), evidence=(), probabilities=np.zeros(0))
+    assert empty.line_probability == 0.0 and empty.line_end is None
+
+
+def test_line_tolerance_follows_the_frame_size():
+    assert line_tolerance_px((480, 640)) == 16.0      # 2 % of the 800 px diagonal
+    assert line_tolerance_px((100, 100)) == 12.0      # never below 12 px

@@ -63,7 +63,8 @@ def test_intermediates_are_the_typed_stage_results_and_deterministic():
     assert isinstance(st.gabor, GaborStage) and isinstance(st.axis, AxisFit) and isinstance(st.tip, TipEstimate)
     assert st.axis.binary.dtype == np.uint8 and st.frame.filled.shape == s.image.shape
     np.testing.assert_allclose(st.tip.tip, a.tip)
-    assert a.score == pytest.approx(float(st.hypotheses.best_probability))
+    assert a.score == pytest.approx(float(st.hypotheses.line_probability))
+    assert st.hypotheses.line_probability >= st.hypotheses.best_probability
     np.testing.assert_array_equal(a.tip, b.tip)
     assert a.angle_deg == b.angle_deg and a.score == b.score
     c = locate(s.image, rng=None)                          # fresh randomness, same needle
@@ -268,8 +269,38 @@ def test_hybrid_evaluation_set():
 
 @pytest.mark.skipif(not (DATA / "real" / "no-needle" / "truth.json").exists(), reason="data/real not present")
 def test_real_frames_without_a_needle():
+    # BoneUltrasound_L14_12 (a long straight flank of a bone surface, bright on both sides of
+    # a thin crest) is the one taken for a needle
     r = _run("real/no-needle/truth.json")
     assert r.n_no_needle == 22 and r.n_rejected >= 21
+
+
+@pytest.mark.skipif(not (DATA / "real" / "needle" / "truth.json").exists(), reason="data/real not present")
+def test_real_needle_frames():
+    # measured when the last change was finished: 5/8 found (the three short shafts of
+    # wolzenburg 63/69/74 missed), 4 within 5 deg of the annotation; the convex phantom frame
+    # within 2.2 deg and 1.0 mm
+    r = _run("real/needle/truth.json")
+    assert r.n_needle == 8 and r.n_detected >= 5 and r.n_within(5.0) >= 4
+    convex = next(x for x in r.rows if x.image.endswith("piecezhang_wisonic_c5.png"))
+    assert convex.found and convex.angle_error_deg <= 3.0 and convex.tip_error_mm <= 1.5
+
+
+# the realistic PyMUST sets (data/realistic, data/generate_realistic.py): guards at the level
+# measured when the last change was finished -- (found, within 5 deg, rejected) at least
+# (the dev sets' separation is in needleloc/data/score_model.json's meta, checked by test_nl_score)
+REALISTIC = {"artefacts_eval": (15, 14, 5)}
+
+
+@pytest.mark.parametrize("name", sorted(REALISTIC))
+def test_realistic_sets(name):
+    path = DATA / "realistic" / name / "truth.json"
+    if not path.exists():
+        pytest.skip(f"data/realistic/{name} not present")
+    r = _run(f"realistic/{name}/truth.json")
+    found, within, rejected = REALISTIC[name]
+    assert r.n_errors == 0
+    assert r.n_detected >= found and r.n_within(5.0) >= within and r.n_rejected >= rejected
 
 
 def test_a_near_vertical_line_is_not_a_needle():
