@@ -13,7 +13,7 @@ wave from the 128-element L11-5v linear array (7.6 MHz, pitch 0.3 mm, so the
 38.4 mm aperture spans exactly the image width), plus ``truth.json`` with the
 ground truth of every image.
 
-Geometry (SPEC section 1)
+Geometry (conventions C1)
 -------------------------
 Pixel ``(x_px, y_px)`` (x = column to the right, y = row downward, origin at
 the centre of the top-left pixel) is the beamformed point
@@ -173,7 +173,7 @@ class Medium:
 
 
 MEDIA: dict[str, Medium] = {
-    # Marczak (1997) at 25 C (SPEC 2.6); source: 0.0022 dB/(cm MHz).
+    # Marczak (1997) at 25 C (errata E6); source: 0.0022 dB/(cm MHz).
     "water": Medium(1496.7, 0.0022, 0.12, 0.4, note="distilled water, 25 C"),
     # phantomkit.ethanol.sound_speed(0.072, 25.0) (corrected model) = 1540.35.
     "water_ethanol": Medium(1540.35, 0.0022, 0.12, 0.4, note="7.2 % ethanol, 25 C"),
@@ -208,7 +208,7 @@ class Layer:
 
 @dataclass(frozen=True)
 class Spec:
-    """One sample image. ``tip_px`` in pixels (x, y); ``angle_deg`` per SPEC."""
+    """One sample image. ``tip_px`` in pixels (x, y); ``angle_deg`` per conventions C3 (docs/errata.md)."""
 
     name: str
     medium: str

@@ -4,7 +4,7 @@
   ``alpha = 135`` deg (needle entering at the left, quadrants I/III) or
   ``225`` deg (entering at the right, II/IV); Gabor filter at alpha, binarize,
   RANSAC line of slope ``m = dy/dx``, then eq. (13)
-  ``theta = alpha + |atan m| - 45``. SPEC erratum 8: with image rows growing
+  ``theta = alpha + |atan m| - 45``. Errata E8: with image rows growing
   downward, eq. (13) as printed is right only for alpha = 135 (a left-entry
   needle has m > 0 and theta = 90 + atan m); for alpha = 225 the needle has
   m < 0 and the right form is ``theta = alpha + 45 - |atan m|``. Both cases
@@ -64,7 +64,7 @@ def eq13_literal(alpha_deg: float, m: float) -> float:
 
 
 def eq13_corrected(alpha_deg: float, m: float) -> float:
-    """Eq. (13) for image rows growing downward (SPEC erratum 8).
+    """Eq. (13) for image rows growing downward (errata E8).
 
     ``theta = alpha - 45 + |atan m|`` for alpha = 135 and
     ``theta = alpha + 45 - |atan m|`` for alpha = 225; both equal

@@ -71,7 +71,7 @@ def hessian_matrix(image, sigma: float, *, mode: str = "reflect"):
     kernels corrected to be exact on quadratics and 0 on a constant, see
     ``_derivative_kernel``), multiplied by ``sigma**2`` (Lindeberg's scale
     normalization, as in Frangi et al. 1998 and scikit-image). ``x`` is the
-    column, ``y`` the row (SPEC 1).
+    column, ``y`` the row (conventions C1).
 
     Parameters
     ----------

@@ -11,7 +11,7 @@ downward, origin at the kernel centre)::
 and the line-filtered image is the convolution ``I_g = I * Im{g}`` (eq. 12).
 
 Orientation. The odd (imaginary) part varies along x', so its stripes run
-along ``theta + 90`` deg: a needle at ``angle_deg`` (SPEC section 1) is
+along ``theta + 90`` deg: a needle at ``angle_deg`` (conventions C3) is
 enhanced by ``theta = angle_deg + 90``; conversely
 ``angle_deg = (theta - 90) mod 180`` (:func:`theta_from_angle`,
 :func:`angle_from_theta`). The source's theta 135 is a needle at 45 deg, 225
@@ -20,7 +20,7 @@ one at 135 deg, its 122.43 -> 32.43 and 230.44 -> 140.44. With theta in
 side of a bright line, i.e. below a left-entry needle and above a right-entry
 one; the localizer accounts for that offset.
 
-Wavelength-sigma relation (SPEC erratum 7). The thesis prints
+Wavelength-sigma relation (errata E7). The thesis prints
 ``lambda = 0.56 sigma``; the usual one-octave-bandwidth Gabor relation is the
 inverse, ``sigma = 0.56 lambda``. Both are available as ``relation="thesis"``
 and ``relation="octave"``. The default here is ``"octave"``: measured on the

@@ -1,6 +1,6 @@
 """Draw a localization result (and optionally the ground truth) over the image.
 
-Coordinates follow SPEC section 1 (x = column, y = row, origin at the centre
+Coordinates follow conventions C1 (x = column, y = row, origin at the centre
 of the top-left pixel), which is also OpenCV's drawing convention, so points
 are drawn where they are; sub-pixel positions are kept with OpenCV's
 fixed-point ``shift`` argument.

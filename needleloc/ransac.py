@@ -2,7 +2,7 @@
 
 Points are ``(x, y)`` px (x = column, y = row downward). A line is a point and
 a unit direction; the direction is oriented downward (``dy > 0``, or
-``dx > 0`` when horizontal), so :func:`line_angle_deg` gives the SPEC needle
+``dx > 0`` when horizontal), so :func:`line_angle_deg` gives the needle
 angle ``atan2(dy, dx)`` in [0, 180).
 """
 

@@ -252,7 +252,7 @@ class Hints:
         The needle enters at the left (going down-right, ``angle_deg`` in
         (0, 90)) or at the right (``angle_deg`` in (90, 180)).
     angle_range_deg : (float, float) or None
-        The needle's angle lies in ``[lo, hi]`` (deg, SPEC convention, mod
+        The needle's angle lies in ``[lo, hi]`` (deg, conventions C3, mod
         180; ``lo > hi`` wraps through 0): a needle guide's angle, or a known
         insertion angle +- a tolerance.
     roi : ndarray (H, W) bool, (x0, y0, x1, y1) or None

@@ -14,7 +14,7 @@ and log-compresses it to 8 bits like a scanner with a fixed gain:
 with ``env`` normalised so that the dense background has unit RMS amplitude
 (0 dB -> grey 112).
 
-Conventions (SPEC section 1): x = column (right), y = row (down), origin at
+Conventions (C1 of docs/errata.md): x = column (right), y = row (down), origin at
 the centre of the top-left pixel, ``image[y, x]``. ``angle_deg`` is
 ``atan2(dy, dx)`` of the shaft direction (entry -> tip) modulo 180, so the
 shaft always points downward from its entry: below 90 deg it enters at the
@@ -38,7 +38,7 @@ DYNAMIC_RANGE_DB = 50.0
 #: Envelope level (dB re the dense background RMS) that maps to grey 0.
 DB_FLOOR = -22.0
 
-_SPECKLE = {
+_BACKGROUNDS = {
     # name: (background amplitude, sparse point density or None, point amplitude)
     "dense": (1.0, None, 0.0),
     "sparse": (0.05, 0.01, 2.0),   # gelatin-like: mostly dark, isolated bright points
@@ -323,13 +323,13 @@ def _parse_membranes(membranes):
 def _render(shape, *, speckle, noise, layer, sector, rng, needle=None, psf_px=(2.6, 1.1),
             membranes=(), gap_px=0.0):
     """Shared renderer; ``needle`` is None or a dict of the needle geometry."""
-    if speckle not in _SPECKLE:
-        raise ValueError(f"speckle must be one of {sorted(_SPECKLE)}, got {speckle!r}")
+    if speckle not in _BACKGROUNDS:
+        raise ValueError(f"speckle must be one of {sorted(_BACKGROUNDS)}, got {speckle!r}")
     h, w = int(shape[0]), int(shape[1])
     if h < 16 or w < 16:
         raise ValueError("shape must be at least 16 x 16 px")
     rng = np.random.default_rng(rng)
-    bg, density, point_amp = _SPECKLE[speckle]
+    bg, density, point_amp = _BACKGROUNDS[speckle]
     if noise is None:
         noise = _DEFAULT_NOISE[speckle]
 

@@ -10,17 +10,17 @@ constant-velocity Kalman filter (:mod:`needleloc.kalman`) smooths the
 measurements. :func:`qr_study` repeats the simulation (50 runs of 222 frames
 = 11 100 frames in the source) and tabulates the RMS tip error of the filter
 for a grid of its noise parameters Q and R (source: 0.25 mm at best, 0.84 mm
-at worst; SPEC section 3).
+at worst; reference figures in docs/errata.md).
 
 Units and coordinates
 ---------------------
 At the API: positions in mm with ``x`` lateral (right) and ``y`` depth (down),
-as ``tip_mm`` of the localizer (SPEC section 1); times in s; forces in N;
+as ``tip_mm`` of the localizer (conventions C4); times in s; forces in N;
 stiffnesses in N/m; modulus in Pa; density in kg/m^3. Internally the
 integrator works in mm, kg, s, so a force is in mN (1 mN = 1 kg mm s^-2) and
 a stiffness in mN/mm (numerically equal to N/m). The needle direction is
 ``d = (cos a, sin a)`` with ``a = insertion_angle_deg`` (``atan2(dy, dx)``
-of the shaft, entry -> tip, SPEC convention) and ``n = (-d_y, d_x)`` is the
+of the shaft, entry -> tip, conventions C3) and ``n = (-d_y, d_x)`` is the
 across-needle direction. Local mesh coordinates are ``(along, across)``: a
 point is ``entry + along * d + across * n``.
 
@@ -113,7 +113,7 @@ point on the shaft ``crossing_offset_mm`` behind the tip (drawn once per
 interval, uniformly in the given range), plus the same noise.
 
 Kalman filter. :class:`needleloc.kalman.KalmanTip` in constant-velocity form
-(eq. 34 with the 2 x 4 ``H`` of SPEC erratum 9), positions in mm (the filter
+(eq. 34 with the 2 x 4 ``H`` of errata E9), positions in mm (the filter
 is unit-agnostic: its "px" are mm here). It is started at the first
 measurement with zero velocity; frames before it have no estimate (NaN) and
 are excluded from the RMS. It then runs ``predict()`` + ``update(z)`` every

@@ -12,7 +12,7 @@ methanol-water mixtures", Eur. Food Res. Technol. 225(3-4), 525-532, 2007)::
 
 with E and W the ethanol and water fractions (W = 1 - E) and T in C.
 
-What is wrong with it (SPEC item 5)
+What is wrong with it (errata E5)
 -----------------------------------
 - At E = 0 it does not give water: 1524.975 m/s at 25 C where pure water
   is 1496.73 m/s (+28 m/s); the offset is +54.5 m/s at 10 C and +13.4 m/s at
@@ -149,7 +149,7 @@ def _eq7(e, t, w=None):
         + 521.8 * e * w**2
         - 521.8 * w * e**2
         + 0.003 * e * t**2
-        + 2.9 * e * t  # the second E*T term, kept as printed (SPEC item 5)
+        + 2.9 * e * t  # the second E*T term, kept as printed (errata E5)
         - 0.003 * w * t**2
         + 5.6 * w**2 * t
     )
@@ -171,13 +171,13 @@ def thesis_eq7(ethanol_fraction, temp_c, water_fraction=None):
     water_fraction : float or array_like, optional
         W. Default ``1 - E``. Only given to reproduce the thesis's worked
         example, which uses ``E = 0.072`` with ``W = 0.9993`` (inconsistent,
-        SPEC item 5).
+        errata E5).
 
     Returns
     -------
     float or numpy.ndarray
         Speed in m/s. ``thesis_eq7(0, 25)`` is 1524.975, not pure water's
-        1496.7 (SPEC item 5); ``thesis_eq7(0.072, 25, 0.9993)`` is 1570.84,
+        1496.7 (errata E5); ``thesis_eq7(0.072, 25, 0.9993)`` is 1570.84,
         not the 1560 m/s the thesis states.
 
     Notes
@@ -221,7 +221,7 @@ def sound_speed(ethanol_fraction, temp_c, model: str = "corrected", water_model:
     model : {"corrected", "thesis-eq7"}, optional
         ``"corrected"`` (default): ``water.sound_speed(T) + eq7(E, T) -
         eq7(0, T)``, equal to pure water at E = 0. ``"thesis-eq7"``: eq. 7 as
-        printed in the thesis (1525 m/s for pure water at 25 C; SPEC item 5).
+        printed in the thesis (1525 m/s for pure water at 25 C; errata E5).
     water_model : str, optional
         Pure-water model for ``"corrected"``, see
         :func:`phantomkit.water.sound_speed` (default ``"marczak"``).
@@ -476,7 +476,7 @@ _MIX_NOTE = (
     "less than ethanol_ml + water_ml (about 1 % at 10 % ethanol by mass, 3.6 % for "
     "equal volumes), so for an exact final volume top up with the mixture, or weigh. "
     "The thesis's '7.2 ml ethanol + 928 ml water for 1 l at 7.2 %' should read 72 ml "
-    "(SPEC item 5)."
+    "(errata E5, docs/errata.md)."
 )
 
 
@@ -551,7 +551,7 @@ def mix(volume_l, ethanol_fraction, basis: str = "volume", temp_c=20.0) -> Mix:
     for equal volumes (100 l + 100 l gives 192.75 l, wein-plus glossary,
     "volume percent").
 
-    The thesis example (SPEC item 5): "7.2 % ethanol: 7.2 ml ethanol +
+    The thesis example (errata E5): "7.2 % ethanol: 7.2 ml ethanol +
     928 ml water for 1 l" is inconsistent; ``mix(1.0, 0.072)`` gives 72 ml
     ethanol + 928 ml water.
 

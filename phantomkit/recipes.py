@@ -78,21 +78,21 @@ toolkit's advice. Steps carry their own safety notes (:attr:`Step.safety`).
 
 Where the source is wrong or silent (each stated in the recipe objects)
 ------------------------------------------------------------------------
-- SPEC item 10: the agar-gelatin "11 % and 2 %" are per beaker (110 g
+- Errata E10: the agar-gelatin "11 % and 2 %" are per beaker (110 g
   gelatin in 890 ml water is 110/(890+110) = 11 % w/w of beaker A; 20 g agar
   in 980 ml is 2 % w/w of beaker B), not per final volume, and the text
   names them in swapped order. Parameters ``gelatin_pct``/``agar_pct`` use
   this per-beaker basis (assumed for Table 2 too, as in
   :func:`phantomkit.tables.agar_gelatin`); :attr:`Recipe.concentrations`
   gives both the per-beaker and the combined-gel percentages.
-- SPEC item 10: the solid evaporated-milk phantom prepares 700 ml of agar
+- Errata E10: the solid evaporated-milk phantom prepares 700 ml of agar
   solution and uses 500 ml; the recipe lists what to prepare and what is
   used, and states the surplus (200 ml per litre, 2/7) and the agar that
   actually ends up in the phantom (20 g per litre, 2 % w/v).
-- SPEC item 5: the water-ethanol "7.2 ml + 928 ml" is inconsistent; the
+- Errata E5: the water-ethanol "7.2 ml + 928 ml" is inconsistent; the
   amounts are computed with :mod:`phantomkit.ethanol` (default 1560 m/s at
   25 °C needs about 12.7 % v/v with the corrected model).
-- SPEC item 6: water's attenuation is 0.0022 (Table 1), not the 0.022 of
+- Errata E6: water's attenuation is 0.0022 (Table 1), not the 0.022 of
   section 3.2.
 - Paraffin: the thesis quotes 0.32-2.04 dB/(cm MHz), but its reference [48]
   (Vieira et al. 2013, abstract) gives 0.32-2.04 dB/cm *at 7.5 MHz*, i.e.
@@ -1041,7 +1041,7 @@ def table2_modulus(gelatin_pct, agar_pct) -> float | None:
     ----------
     gelatin_pct, agar_pct : float or fractions.Fraction
         Per-beaker percentages, % w/w (the convention of the thesis's own
-        recipe, SPEC item 10, assumed for Table 2 as well; see
+        recipe, errata E10, assumed for Table 2 as well; see
         :func:`phantomkit.tables.agar_gelatin`).
 
     Returns
@@ -1492,7 +1492,7 @@ class Recipe:
     basis : str
         What the amounts and percentages refer to.
     notes, errata : tuple of str
-        Remarks; where the source is wrong or ambiguous (SPEC items).
+        Remarks; where the source is wrong or ambiguous (errata in docs/errata.md).
     source : str
         Thesis section and reference numbers.
     recommended : bool
@@ -1987,7 +1987,7 @@ def water_ethanol(speed_m_per_s=1560.0, *, temp_c=25.0, volume_l=1.0) -> Recipe:
         Amounts from :func:`phantomkit.ethanol.fraction_for_speed` and
         :func:`phantomkit.ethanol.mix` (corrected model, v/v of the unmixed
         liquids). The source's "7.2 ml + 928 ml" is noted as an erratum
-        (SPEC item 5).
+        (errata E5).
 
     Raises
     ------

@@ -454,7 +454,7 @@ def measure_attenuation(water_wave, sample_wave, fs, thickness_cm, band_hz=None,
     Computes the AMPLITUDE spectra ``|A0(f)|`` (water) and ``|A(f)|``
     (sample) with :func:`amplitude_spectrum` and
     ``alpha(f) = -(20 / d) log10(|A(f)| / |A0(f)|)`` in dB/cm, the amplitude
-    form of eq. (2) (SPEC item 1: the thesis's ``10/d`` is the form for
+    form of eq. (2) (errata E1: the thesis's ``10/d`` is the form for
     power spectra and would halve the result here). The slope in
     dB/(cm MHz) is :func:`phantomkit.tank.attenuation_slope` over the band.
 

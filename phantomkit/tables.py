@@ -115,7 +115,7 @@ def tissues() -> pd.DataFrame:
     - Water's attenuation, 0.0022, is really in dB/(cm MHz^2): water's
       attenuation rises with f^2, so the per-MHz figure only holds at 1 MHz.
       The thesis's section 3.2 prints 0.022, which is ten times too high
-      (SPEC item 6; see :func:`phantomkit.water.attenuation_db_per_cm_mhz2`).
+      (errata E6; see :func:`phantomkit.water.attenuation_db_per_cm_mhz2`).
     - The published impedances of cortical bone (7.38 MRayl) and trabecular
       bone (1.45 MRayl) disagree with density * speed (6.87 and 1.99 MRayl);
       every other row agrees within 1 % (Air within the rounding of its one
@@ -180,8 +180,8 @@ def agar_gelatin() -> pd.DataFrame:
     beaker's solution: "110 g gelatine ... to 890 ml" is 110 g in 1000 g,
     i.e. 11 %, and "20 g agar ... to 980 ml" is 20 g in 1000 g, 2 %; not
     grams per 100 ml of water (110/890 = 12.4 %) and not per final volume
-    (the two beakers together hold 5.5 % gelatin and 1 % agar) (SPEC
-    item 10). Presumably Table 2 uses the same convention; Dang et al. were
+    (the two beakers together hold 5.5 % gelatin and 1 % agar) (errata
+    E10). Presumably Table 2 uses the same convention; Dang et al. were
     not available to check.
 
     Order. The thesis text swaps the order of the two materials: "Agar and
@@ -221,10 +221,10 @@ def materials() -> pd.DataFrame:
     -----
     Every number is from thesis sections 3.2-3.10. Corrections are in
     ``notes``: water's attenuation is 0.0022 dB/(cm MHz^2), not the 0.022
-    of section 3.2 (SPEC item 6); the water-ethanol figure (1560 m/s at
-    7.2 %) is inconsistent with eq. 7 (SPEC item 5, see
+    of section 3.2 (errata E6); the water-ethanol figure (1560 m/s at
+    7.2 %) is inconsistent with eq. 7 (errata E5, see
     :mod:`phantomkit.ethanol`); the agar-gelatin percentages are per beaker
-    and printed in swapped order (SPEC item 10).
+    and printed in swapped order (errata E10).
     """
     return _materials().copy()
 

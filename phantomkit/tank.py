@@ -31,7 +31,7 @@ wavelength, near_field_distance, near_field_aperture
 
 Units are SI (m, s, Hz, kg/m^3, m/s, Pa*s/m = rayl) unless the parameter
 name says otherwise (``thickness_cm``, ``db_per_cm``, ``db_per_cm_mhz``).
-Errors in the thesis are corrected as listed in ``SPEC.md`` section 2
+Errors in the thesis are corrected as listed in ``docs/errata.md``
 (items 1-4); each function says which.
 
 Plausibility
@@ -164,7 +164,7 @@ def speed_of_sound(delay_s, thickness_m, water_speed, setup="through"):
       ``c = c_w / (1 + c_w * delay_s / (2 d))``
 
     which is eq. (1) of the thesis with the sign convention fixed by
-    SPEC item 2. Both follow from ``delay_s = L (1/c - 1/c_w)`` with ``L``
+    Errata E2. Both follow from ``delay_s = L (1/c - 1/c_w)`` with ``L``
     the acoustic path inside the sample.
 
     Parameters
@@ -202,7 +202,7 @@ def speed_of_sound(delay_s, thickness_m, water_speed, setup="through"):
 
     Examples
     --------
-    SPEC item 2 check: water at 1482.346 m/s, a 1 cm sample at 1540 m/s.
+    Errata E2 check: water at 1482.346 m/s, a 1 cm sample at 1540 m/s.
 
     >>> round(speed_of_sound(-0.25256e-6, 0.01, 1482.346), 1)
     1540.0
@@ -288,7 +288,7 @@ def attenuation(ratio, thickness_cm, *, kind):
 
     Both give the same number for the same measurement. The thesis prints
     ``-(10/d) log10(A/A0)`` while calling ``A`` both "amplitude" and "power"
-    (SPEC item 1); with an amplitude ratio that formula is low by a factor
+    (errata E1); with an amplitude ratio that formula is low by a factor
     of 2. ``kind`` is therefore required.
 
     Parameters
@@ -319,11 +319,11 @@ def attenuation(ratio, thickness_cm, *, kind):
     the water it displaces* and includes the two interface transmission
     losses (see :func:`transmission_coefficient`); both are small for
     water-like phantoms. Water itself attenuates about 0.0022 dB/(cm MHz^2)
-    (the thesis gives both 0.0022 and 0.022, SPEC item 6).
+    (the thesis gives both 0.0022 and 0.022, errata E6).
 
     Examples
     --------
-    SPEC item 1 check: amplitude ratio 0.5 over 2 cm.
+    Errata E1 check: amplitude ratio 0.5 over 2 cm.
 
     >>> round(attenuation(0.5, 2.0, kind="amplitude"), 4)
     3.0103
@@ -725,10 +725,10 @@ def wavelength(speed, frequency_hz):
     Notes
     -----
     The thesis writes the frequency of its example as ``8 x 10^-6 1/s``; it
-    is 8 MHz = ``8e6`` Hz (SPEC item 3), and its result 1.855e-4 m is right
+    is 8 MHz = ``8e6`` Hz (errata E3), and its result 1.855e-4 m is right
     for 8e6. The thesis also calls 1484 m/s the speed in water at 25 C; pure
-    water is 1496.7 m/s at 25 C (1484 m/s is water near 20.5 C, SPEC
-    item 6), giving 0.1871 mm.
+    water is 1496.7 m/s at 25 C (1484 m/s is water near 20.5 C, errata
+    E6), giving 0.1871 mm.
 
     Examples
     --------
@@ -766,7 +766,7 @@ def near_field_distance(diameter_m, frequency_hz, speed):
 
     Notes
     -----
-    SPEC item 4. The thesis writes ``d_n = (a/2)^2 / lambda`` with ``a`` the
+    Errata E4. The thesis writes ``d_n = (a/2)^2 / lambda`` with ``a`` the
     "aperture size", which is this formula only when ``a`` is the diameter,
     and its worked numbers are inconsistent:
     ``(70 mm)^2 / 0.1855 mm = 26 415 mm = 26.4 m``, not 26.4 mm.
@@ -777,7 +777,7 @@ def near_field_distance(diameter_m, frequency_hz, speed):
 
     Examples
     --------
-    SPEC check: D = 10 mm, 5 MHz, 1540 m/s.
+    errata E4 check: D = 10 mm, 5 MHz, 1540 m/s.
 
     >>> round(near_field_distance(0.010, 5e6, 1540.0) * 1e3, 2)   # mm
     81.17

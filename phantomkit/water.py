@@ -3,7 +3,7 @@
 Water is the reference medium of the water-tank measurements of thesis
 chapter III (eqs. 1-6): the speed of sound of a phantom is computed from the
 speed in the tank water ``c_w``, which depends on the water temperature. The
-thesis gives no formula for ``c_w(T)`` (SPEC item 6); this module provides
+thesis gives no formula for ``c_w(T)`` (errata E6); this module provides
 the standard published ones, plus density, attenuation and impedance.
 
 Functions
@@ -58,7 +58,7 @@ _SPEED = {
     # W. Marczak, "Water as a standard in the measurements of speed of sound
     # in liquids", J. Acoust. Soc. Am. 102(5), 2776-2779 (1997). Fit to
     # combined data sets, 0-95 C. NOTE: k-Wave's waterSoundSpeed.m carries
-    # a typo in a_2 (-5.779136e-2 instead of -5.799136e-2, SPEC item 6),
+    # a typo in a_2 (-5.779136e-2 instead of -5.799136e-2, errata E6),
     # which makes it 0.08 m/s too fast at 20 C and 0.27 m/s at 37 C; the
     # value below is the published one.
     "marczak": (
@@ -151,7 +151,7 @@ def sound_speed(temp_c, model: str = "marczak"):
     The thesis (section 3.1, eq. 1) needs the speed in the tank water but
     gives no formula for it; its round figures (1480 m/s, and "1484 m/s at
     25 C" in eq. 5, which is really water at about 20.5 C) are replaced here
-    by the published fits (SPEC item 6).
+    by the published fits (errata E6).
 
     Parameters
     ----------
@@ -191,7 +191,7 @@ def sound_speed(temp_c, model: str = "marczak"):
     Notes
     -----
     Do not use k-Wave's ``waterSoundSpeed``: it prints Marczak's second
-    coefficient as -5.779136e-2 instead of -5.799136e-2 (SPEC item 6), which
+    coefficient as -5.779136e-2 instead of -5.799136e-2 (errata E6), which
     makes it 0.08 m/s fast at 20 C, 0.13 m/s at 25 C, 0.27 m/s at 37 C.
 
     Examples
@@ -283,7 +283,7 @@ def attenuation_db_per_cm_mhz2(temp_c=20.0):
     interpolated monotonically (PCHIP) in ``log a``.
 
     The thesis quotes water's attenuation twice, as 0.0022 dB/(cm MHz)
-    (Table 1) and as 0.022 dB/(cm MHz) (section 3.2) (SPEC item 6).
+    (Table 1) and as 0.022 dB/(cm MHz) (section 3.2) (errata E6).
     0.0022 is right, but the unit is dB/(cm MHz^2): because water's
     attenuation rises with f^2 rather than f, a per-MHz figure only holds at
     1 MHz (at 5 MHz water attenuates 0.055 dB/cm, i.e. 0.011 dB/(cm MHz)).
@@ -331,7 +331,7 @@ def attenuation_db_per_cm(frequency_hz, temp_c=20.0):
     -----
     See :func:`attenuation_db_per_cm_mhz2` for the source and for why the
     thesis's "0.0022 dB/(cm MHz)" is really dB/(cm MHz^2) and its
-    "0.022 dB/(cm MHz)" is a factor ten too high (SPEC item 6).
+    "0.022 dB/(cm MHz)" is a factor ten too high (errata E6).
     """
     f = positive(frequency_hz, "frequency_hz", "Hz")
     a = np.asarray(attenuation_db_per_cm_mhz2(temp_c), dtype=float)

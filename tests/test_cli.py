@@ -18,7 +18,7 @@ def run_json(capsys, *argv):
 def test_water_json_matches_published_values(capsys):
     out = run_json(capsys, "water", "20", "25", "37")
     speeds = [r["speed_m_per_s"] for r in out["rows"]]
-    # SPEC item 6 (Marczak 1997 / Bilaniuk & Wong 1993), within 0.05 m/s
+    # errata E6 (Marczak 1997 / Bilaniuk & Wong 1993), within 0.05 m/s
     assert speeds == pytest.approx([1482.35, 1496.70, 1523.66], abs=0.05)
     assert {"temp_c", "speed_m_per_s", "density_kg_per_m3", "impedance_mrayl"} <= set(out["rows"][0])
 
@@ -30,7 +30,7 @@ def test_water_text_is_a_table(capsys):
 
 
 def test_tank_speed_uses_microseconds_and_millimetres(capsys):
-    # SPEC item 2: c_w = 1482.346 m/s, d = 1 cm, dt = -0.25256 us -> 1540 m/s
+    # errata E2: c_w = 1482.346 m/s, d = 1 cm, dt = -0.25256 us -> 1540 m/s
     out = run_json(capsys, "tank", "speed", "--delay-us", "-0.25256", "--thickness-mm", "10",
                    "--water-speed", "1482.346")
     assert out["speed_m_per_s"] == pytest.approx(1540.0, abs=0.01)

@@ -1,4 +1,4 @@
-"""Tests for phantomkit.ethanol (thesis eq. 7, SPEC item 5)."""
+"""Tests for phantomkit.ethanol (thesis eq. 7, errata E5)."""
 
 import warnings
 
@@ -20,7 +20,7 @@ def test_eq7_pure_water_at_25c_is_1525():
         warnings.simplefilter("error")  # inside the validity range: no warning
         c = ethanol.sound_speed(0.0, 25.0, model="thesis-eq7")
     assert c == pytest.approx(1525.0, abs=0.1)
-    # ... which is ~28 m/s above pure water (SPEC item 5)
+    # ... which is ~28 m/s above pure water (errata E5)
     assert c - water.sound_speed(25.0) == pytest.approx(28.25, abs=0.05)
 
 

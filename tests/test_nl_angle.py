@@ -1,4 +1,4 @@
-"""Tests for needleloc.angle (thesis section 4.2.1, eq. 13, SPEC erratum 8)."""
+"""Tests for needleloc.angle (thesis section 4.2.1, eq. 13, errata E8)."""
 
 import math
 

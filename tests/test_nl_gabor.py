@@ -1,4 +1,4 @@
-"""Tests for needleloc.gabor (thesis eqs. 8-12, SPEC erratum 7)."""
+"""Tests for needleloc.gabor (thesis eqs. 8-12, errata E7)."""
 
 import math
 

@@ -21,7 +21,7 @@ DT = 1 / 30
 def test_model_matrices_eq34():
     kf = KalmanTip.constant_velocity(0.2, process_noise=10.0, measurement_noise_px=3.0)
     np.testing.assert_array_equal(kf.F, [[1, 0, 0.2, 0], [0, 1, 0, 0.2], [0, 0, 1, 0], [0, 0, 0, 1]])
-    # SPEC erratum 9: H is 2 x 4, not the printed column
+    # errata E9: H is 2 x 4, not the printed column
     assert kf.H.shape == (2, 4)
     np.testing.assert_array_equal(kf.H, [[1, 0, 0, 0], [0, 1, 0, 0]])
     np.testing.assert_array_equal(kf.R, 9.0 * np.eye(2))

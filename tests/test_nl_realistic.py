@@ -1,6 +1,6 @@
 """The localizer on simulated images made to look like convex-probe sector frames.
 
-Real images differ from the linear-probe simulations (SPEC section 4): a
+Real images differ from the linear-probe simulations (data/real/README.md): a
 convex probe gives a fan with black outside, whose straight borders look
 like needles to a line filter. Here every PyMUST sample is cut to a fan
 (black outside) and the localizer must still meet the targets on the needles

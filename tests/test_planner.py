@@ -73,7 +73,7 @@ def test_distance_is_the_documented_normalised_distance():
     assert liq.off == ("speed 21 m/s below target (1540 vs 1561 m/s)",)
     assert any("design target" in x for x in liq.caveats)
     # hand check with the documented scales (10 m/s, 0.1 dB/(cm MHz)): water at 25 C (use="any": a liquid)
-    # (1496.70 m/s, SPEC item 6; 0.0022 dB/(cm MHz), Table 1) against 1561 / 0.54
+    # (1496.70 m/s, errata E6; 0.0022 dB/(cm MHz), Table 1) against 1561 / 0.54
     w = by_name(p, "water")[0]
     expected = math.hypot((1496.70 - 1561) / 10, (0.0022 - 0.54) / 0.1)  # = 8.38
     assert w.distance == pytest.approx(expected, abs=0.01)

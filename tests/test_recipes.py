@@ -143,8 +143,8 @@ def test_display_rounding_only():
     assert r.ingredient("benzalkonium").display() == "1.7 ml"  # 5/3 ml to 0.1 ml
 
 
-# ----------------------------------------------------------- SPEC item 10
-def test_spec10_agar_gelatin_percentages_are_per_beaker():
+# ----------------------------------------------------------- errata E10
+def test_errata_e10_agar_gelatin_percentages_are_per_beaker():
     r = get("agar-gelatin")
     # by hand: 110 g in 890 ml water -> 110 / (890 + 110) = 11 % w/w of beaker A;
     # 20 g in 980 ml -> 20 / 1000 = 2 % w/w of beaker B; combined: 110 / 2000, 20 / 2000
@@ -156,7 +156,7 @@ def test_spec10_agar_gelatin_percentages_are_per_beaker():
     assert "w/w of beaker A" in r.concentration("gelatin_beaker").basis
     assert "NOT the basis" in r.concentration("gelatin_per_water").basis
     text = " ".join(r.notes)
-    assert "SPEC item 10" in text and "per beaker" in text and "not per final volume" in text
+    assert "Errata E10" in text and "per beaker" in text and "not per final volume" in text
     assert "110/(890+110) = 11 % w/w of beaker A" in text and "20/(980+20) = 2 % w/w of beaker B" in text
     assert any("swaps the order" in e for e in r.errata)
     assert r.params == {"gelatin_pct": 11, "agar_pct": 2}
@@ -166,7 +166,7 @@ def test_spec10_agar_gelatin_percentages_are_per_beaker():
     assert "gelatin 11 % w/w of beaker A" in " ".join(big.notes)
 
 
-def test_spec10_solid_evaporated_milk_surplus_is_stated():
+def test_errata_e10_solid_evaporated_milk_surplus_is_stated():
     r = get("evaporated-milk-solid")
     # prepared: 644 + 56 = 700 ml; used 500 ml; surplus 200 ml = 2/7 of it;
     # agar actually used: 28 g * 500 / 700 = 20 g (2 % w/v of the 1 l phantom)
@@ -178,7 +178,7 @@ def test_spec10_solid_evaporated_milk_surplus_is_stated():
     assert r.concentration("surplus_fraction").fraction == Fraction(2, 7)
     assert r.concentration("agar_in_phantom").fraction == Fraction(2, 100)
     note = " ".join(r.notes)
-    assert "SPEC item 10" in note and "700 ml" in note and "500 ml" in note and "200 ml" in note
+    assert "Errata E10" in note and "700 ml" in note and "500 ml" in note and "200 ml" in note
     assert "surplus" in note
     assert r.ingredient("agar_solution_used").intermediate
     shop = r.shopping_list()
@@ -362,12 +362,12 @@ def test_pva_cycles_and_enamel_paint():
 
 # ------------------------------------------------------------- water(-ethanol)
 def test_water_expected_speed_published_values():
-    # SPEC item 6: 1482.35, 1496.70, 1523.66 m/s at 20, 25, 37 C (within 0.05 m/s)
+    # errata E6: 1482.35, 1496.70, 1523.66 m/s at 20, 25, 37 C (within 0.05 m/s)
     assert get("water").expected.speed_m_per_s == pytest.approx(1496.70, abs=0.05)
     assert get("water").with_params(temp_c=20).expected.speed_m_per_s == pytest.approx(1482.35, abs=0.05)
     assert get("water").with_params(temp_c=37).expected.speed_m_per_s == pytest.approx(1523.66, abs=0.05)
     assert get("water").expected.attenuation_db_per_cm_mhz == 0.0022
-    assert any("0.022" in e and "SPEC item 6" in e for e in get("water").errata)
+    assert any("0.022" in e and "errata E6" in e for e in get("water").errata)
     assert any(s.duration_min == (480, 600) for s in get("water").steps)  # rest 8-10 h
 
 
@@ -380,9 +380,9 @@ def test_water_ethanol_default_1560_at_25():
     e, w = amt(r, "ethanol"), amt(r, "water")
     assert float(e + w) == pytest.approx(1000.0) and float(e) / 1000 == pytest.approx(f, rel=1e-12)
     assert r.expected.speed_m_per_s == pytest.approx(1560.0, abs=1e-6)
-    # SPEC item 5 stated
+    # errata E5 stated
     err = " ".join(r.errata)
-    assert "7.2 ml" in err and "72 ml" in err and "SPEC item 5" in err
+    assert "7.2 ml" in err and "72 ml" in err and "errata E5" in err
     assert recipes.water_ethanol(1560, temp_c=25) == r
     big = recipes.water_ethanol(1540, temp_c=20, volume_l=2)
     assert float(big.quantity("speed_m_per_s")) == pytest.approx(1540.0, abs=1e-6)

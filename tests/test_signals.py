@@ -18,7 +18,7 @@ from phantomkit import signals, tank
 
 FS = 100e6          # 100 MHz sampling
 F0 = 5e6            # 5 MHz burst
-CW = 1482.346       # SPEC item 2 water speed
+CW = 1482.346       # errata E2 water speed
 
 
 @pytest.fixture(scope="module")
@@ -209,7 +209,7 @@ def test_welch_power_errors():
 # ---------------------------------------------------------------------------
 
 def test_measure_speed_spec_through_analytic_pulse():
-    dt = -0.25256e-6          # SPEC item 2, through-transmission, 1 cm, 1540 m/s
+    dt = -0.25256e-6          # errata E2, through-transmission, 1 cm, 1540 m/s
     water = signals.tone_burst(FS, F0, 3, duration_s=20e-6, t0_s=5e-6)
     sample = signals.tone_burst(FS, F0, 3, duration_s=20e-6, t0_s=5e-6 + dt)
     m = signals.measure_speed(water, sample, FS, 0.01, CW)
@@ -220,7 +220,7 @@ def test_measure_speed_spec_through_analytic_pulse():
 
 
 def test_measure_speed_spec_pulse_echo_with_loss_and_noise(pulse):
-    dt = -0.50511e-6          # SPEC item 2, pulse-echo
+    dt = -0.50511e-6          # errata E2, pulse-echo
     sample = signals.through_sample(pulse, FS, dt, 0.5, 2.0, noise=0.01, rng=3)
     m = signals.measure_speed(pulse, sample, FS, 0.01, CW, setup="pulse-echo")
     assert m.delay_s == pytest.approx(dt, abs=0.05 / FS)

@@ -91,7 +91,7 @@ def test_impedance_computed_matches_published_except_bones():
             assert abs(z - z_pub) <= 0.00005
             continue
         assert abs(z - z_pub) / z_pub < 0.01, name
-    # the two bones disagree (SPEC: 7.38 vs 6.87, 1.45 vs 1.99)
+    # the two bones disagree (thesis Table 1 vs rho * c: 7.38 vs 6.87, 1.45 vs 1.99)
     assert df.loc["Bone, Cortical", "impedance_computed_mrayl"] == pytest.approx(6.87, abs=0.005)
     assert df.loc["Bone, Trabecular", "impedance_computed_mrayl"] == pytest.approx(1.99, abs=0.005)
     for bone in ("Bone, Cortical", "Bone, Trabecular"):
@@ -220,7 +220,7 @@ def test_material_additives_and_details():
     assert "thixotropic" in tables.material("magnesium silicate").stability
     we = tables.material("water ethanol")
     assert we.speed_min_m_per_s == 1560 and np.isnan(we.attenuation_min_db_per_cm_mhz)
-    assert "SPEC item 5" in we.notes
+    assert "errata E5" in we.notes
     ag = tables.material("Agar-Gelatin")
     assert np.isnan(ag.speed_min_m_per_s) and "swapped" in ag.notes
     assert "0.022" in tables.material("water").notes

@@ -1,7 +1,7 @@
-"""Tests for phantomkit.tank (thesis eqs. 1-6, SPEC items 1-4).
+"""Tests for phantomkit.tank (thesis eqs. 1-6, errata E1-E4 of docs/errata.md).
 
-Reference values are hand calculations written out here, SPEC check
-numbers, thesis Table 1 values, or a second method (numpy.polyfit).
+Reference values are hand calculations written out here, the check numbers
+of errata E1, E2 and E4, thesis Table 1 values, or a second method (numpy.polyfit).
 """
 
 import math
@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 
 from phantomkit import tank
 
-CW = 1482.346  # SPEC item 2 water speed, m/s
+CW = 1482.346  # errata E2 water speed, m/s
 
 
 # ---------------------------------------------------------------------------

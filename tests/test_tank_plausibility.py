@@ -71,7 +71,7 @@ def test_negative_frequency_raises():
             tank.near_field_distance(0.01, bad, 1540.0)
 
 
-def test_spec_checks_stay_quiet():
+def test_errata_checks_stay_quiet():
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         assert tank.speed_of_sound(-0.25256e-6, 0.01, CW) == pytest.approx(1540.0, abs=0.01)

@@ -13,7 +13,7 @@ from needleloc.teaching import evaluation as ev  # noqa: E402
 
 # ----------------------------------------------------------------------------- the source's figures
 def test_source_figures_are_the_thesis_numbers():
-    # typed from the thesis, chapter VI / SPEC section 3
+    # typed from the thesis, chapter VI / reference figures in docs/errata.md
     s = ev.SOURCE
     assert (s["angle_rms_deg"], s["angle_n_images"]) == (2.29, 54)
     assert (s["tip_rms_mm"], s["tip_n_images"]) == (1.17, 38)
@@ -229,7 +229,7 @@ def test_check_07_1():
 
 
 def test_check_07_2():
-    # (35.01 - 13.28) / 35.01 = 62.07 % (by hand; SPEC 2.11)
+    # (35.01 - 13.28) / 35.01 = 62.07 % (by hand; errata E11)
     assert ev.check_07_2(62.07).ok and ev.check_07_2(62).ok
     c = ev.check_07_2(56)
     assert not c.ok and "1.75T" in c.message

@@ -40,7 +40,7 @@ def _explorer_reacts(ex: Explorer, name, value):
 
 def test_water_speed_table_matches_published_values():
     df = ac.water_speed_table((20, 25, 37)).set_index("temp_c")
-    for t, c in ((20, 1482.35), (25, 1496.70), (37, 1523.66)):           # SPEC item 6
+    for t, c in ((20, 1482.35), (25, 1496.70), (37, 1523.66)):           # errata E6
         for col in ("c_marczak_m_per_s", "c_bilaniuk_wong_m_per_s", "c_del_grosso_m_per_s"):
             assert df.loc[t, col] == pytest.approx(c, abs=0.05)
     assert df.loc[20, "density_kg_per_m3"] == pytest.approx(998.207, abs=0.002)   # Tanaka 2001

@@ -1,4 +1,4 @@
-"""Tests for phantomkit.water against published values (SPEC item 6)."""
+"""Tests for phantomkit.water against published values (errata E6)."""
 
 import math
 import warnings
@@ -10,12 +10,12 @@ from hypothesis import strategies as st
 
 from phantomkit import ValidityWarning, water
 
-# SPEC item 6 reference values (m/s), tolerance 0.05 m/s.
-SPEC_SPEEDS = {20.0: 1482.35, 25.0: 1496.70, 37.0: 1523.66}
+# errata E6 (docs/errata.md) reference values (m/s), tolerance 0.05 m/s.
+E6_SPEEDS = {20.0: 1482.35, 25.0: 1496.70, 37.0: 1523.66}
 
 
 @pytest.mark.parametrize("model", water.MODELS)
-@pytest.mark.parametrize("temp_c, expected", sorted(SPEC_SPEEDS.items()))
+@pytest.mark.parametrize("temp_c, expected", sorted(E6_SPEEDS.items()))
 def test_speed_matches_spec_values(model, temp_c, expected):
     assert water.sound_speed(temp_c, model=model) == pytest.approx(expected, abs=0.05)
 

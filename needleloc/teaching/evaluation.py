@@ -19,11 +19,11 @@ here, so that the tests can run it without a kernel:
 * the widget :func:`make_stress_explorer` (callback :func:`render_stress`);
 * exercise checkers :func:`check_07_1`, :func:`check_07_2`, :func:`check_07_3`.
 
-The source's figures (thesis chapter VI, SPEC section 3) are in
+The source's figures (thesis chapter VI; reference figures in docs/errata.md) are in
 :data:`SOURCE`; they are typed in from the thesis here, not taken from the
 package, so that the comparison does not check the package against itself.
 
-Coordinates: SPEC section 1 (x = column, y = row down, px); mm = px x
+Coordinates: conventions C1 (x = column, y = row down, px); mm = px x
 :data:`PIXEL_MM` (0.06 mm/px for the bundled data).
 """
 
@@ -54,7 +54,7 @@ SEQUENCE = DATA / "sequence"
 #: Pixel spacing of the bundled images (mm per px).
 PIXEL_MM = 0.06
 
-#: The source's figures (thesis chapter VI; SPEC section 3). Accuracy is against an
+#: The source's figures (thesis chapter VI; reference figures in docs/errata.md). Accuracy is against an
 #: OptiTrack optical tracker that is itself accurate to 1 mm / 1 deg.
 SOURCE = {
     "angle_rms_deg": 2.29, "angle_n_images": 54,
@@ -715,7 +715,7 @@ def check_07_1(answer) -> Check:
 
 
 def check_07_2(answer) -> Check:
-    """Exercise 2: the time cut (%) of the measured 35.01 -> 13.28 ms (SPEC 2.11: 62 %, not 56 %)."""
+    """Exercise 2: the time cut (%) of the measured 35.01 -> 13.28 ms (errata E11: 62 %, not 56 %)."""
     if not_answered(answer):
         return Check(False, "no answer yet: set answer_2 to the cut in processing time, in percent.")
     try:
@@ -726,7 +726,7 @@ def check_07_2(answer) -> Check:
     expected = 100.0 * (seq - pipe) / seq
     if abs(a - 56.0) < 0.6 or abs(a - 56.25) < 0.1:
         return Check(False, "56 % is the source's figure, but it is the cut of the ideal schema "
-                            "(4 frames in 1.75T instead of 4T), not of the measured times (SPEC 2.11).")
+                            "(4 frames in 1.75T instead of 4T), not of the measured times (errata E11).")
     if abs(a - expected / 100.0) < 0.005:
         return Check(False, f"{a:g} is a fraction: give it in percent.")
     if abs(a - seq / pipe) < 0.02:

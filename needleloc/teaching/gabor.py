@@ -6,7 +6,7 @@ can run it without a kernel:
 * sample images and their ground truth (:func:`sample_names`, :func:`load_sample`);
 * kernel anatomy, eqs. (8)-(11): :func:`kernel_figure`, :func:`relation_table`,
   :func:`relation_figure` (the printed eq. 9, ``lambda = 0.56 sigma``, against
-  the one-octave relation ``sigma = 0.56 lambda``; SPEC erratum 7);
+  the one-octave relation ``sigma = 0.56 lambda``; errata E7);
 * the filter bank of Fig. 10 (:func:`filter_bank_figure`) and the orientation
   tuning behind it (:func:`orientation_tuning`, :func:`tuning_figure`);
 * Fig. 8, Gabor against Frangi, the variance map and fixed thresholds
@@ -14,7 +14,7 @@ can run it without a kernel:
 * the parameter explorer (:func:`render_gabor`, :func:`make_gabor_explorer`);
 * the exercise checkers :func:`check_3_1`, :func:`check_3_2`, :func:`check_3_3`.
 
-Conventions (SPEC section 1): ``x`` = column, ``y`` = row (downward), images
+Conventions (C1 of docs/errata.md): ``x`` = column, ``y`` = row (downward), images
 indexed ``img[y, x]``; needle ``angle_deg = atan2(dy, dx) mod 180``; the Gabor
 orientation that enhances a needle at ``angle_deg`` is
 ``theta = angle_deg + 90`` (in [90, 270), :func:`needleloc.gabor.theta_from_angle`).
@@ -228,7 +228,7 @@ def kernel_figure(sigma: float = None, lambd: float = None, theta_deg: float = 9
 
 
 def relation_table(sigmas_px=(5.0, 10.0, 13.07, 20.0, 41.67)):
-    """Wavelength for given sigmas under both relations (SPEC erratum 7).
+    """Wavelength for given sigmas under both relations (errata E7).
 
     Returns
     -------
@@ -280,7 +280,7 @@ def relation_figure(name: str = "water_L45_01.png"):
         for ax in axs[:, j]:
             ax.set_xticks([])
             ax.set_yticks([])
-    fig.suptitle("The sigma-lambda relation: one octave (default) vs eq. 9 as printed (SPEC erratum 7)")
+    fig.suptitle("The sigma-lambda relation: one octave (default) vs eq. 9 as printed (errata E7)")
     return fig
 
 
@@ -545,7 +545,7 @@ def make_gabor_explorer(image: str = "agar_L35_01.png") -> Explorer:
 
 #: Exercise 1: the Gaussian width (px) whose wavelength the student computes.
 EX1_SIGMA_PX = 14.0
-#: Exercise 2: the needle angle (deg, SPEC convention) for which the student picks theta.
+#: Exercise 2: the needle angle (deg, conventions C3) for which the student picks theta.
 EX2_ANGLE_DEG = 140.0
 
 
@@ -582,7 +582,7 @@ def check_3_1(answer) -> Check:
     if near(a, lt) and near(b, lo):
         return Check(False, "the two are swapped: the one-octave relation is sigma = 0.56 lambda, "
                             "so lambda = sigma / 0.56 (the larger one); lambda = 0.56 sigma is eq. 9 "
-                            "as printed (SPEC erratum 7).")
+                            "as printed (errata E7).")
     msgs = []
     for x, ref, what, hint in ((a, lo, "lambda_octave", "octave: sigma = 0.56 lambda -> lambda = sigma / 0.56"),
                                (b, lt, "lambda_thesis", "eq. 9 as printed: lambda = 0.56 sigma")):
@@ -600,7 +600,7 @@ def check_3_2(answer) -> Check:
     """Exercise 2: theta (deg, in [90, 270)) for a needle at angle_deg = 140 (entering top right).
 
     Reference by hand: the stripes of Im{g} run along theta + 90, so
-    ``theta = angle_deg + 90 = 230`` deg (eq. 13 corrected, SPEC erratum 8).
+    ``theta = angle_deg + 90 = 230`` deg (eq. 13 corrected, errata E8).
     """
     if not_answered(answer):
         return Check(False, "no answer yet: set answer_2 to the Gabor orientation theta in degrees.")
@@ -628,7 +628,7 @@ def check_3_2(answer) -> Check:
     lit = 225.0 + abs(math.degrees(math.atan(math.tan(math.radians(ang))))) - 45.0
     if abs(a - lit) <= 0.5:
         return Check(False, f"{lit:.0f} deg is eq. 13 as printed with alpha = 225: it assumes rows grow "
-                            "upward and is wrong for a needle entering on the right (SPEC erratum 8); "
+                            "upward and is wrong for a needle entering on the right (errata E8); "
                             "the corrected form is theta = angle_deg + 90.")
     if abs(a - (180.0 - ang + 90.0)) <= 0.5 or abs(a - (180.0 - ang)) <= 0.5:
         return Check(False, f"you mirrored the angle (y up): in image coordinates rows grow downward and "

@@ -13,7 +13,7 @@ Figures (each reproduces one of the source where it says so):
 * angle estimation: :func:`candidates_figure` and :func:`candidates_table`
   (the toolkit's line candidates and their probabilities, not in the
   source), :func:`quadrant_figure` (Fig. 12, the source's quadrant method),
-  :func:`eq13_table` (eq. 13 as printed vs corrected, SPEC erratum 8);
+  :func:`eq13_table` (eq. 13 as printed vs corrected, errata E8);
 * binarization: :func:`binarization_figure` (Fig. 14), :func:`entropy_table`
   and :func:`entropy_figure` (eqs. 21-26, Fig. 16);
 * ROI and tip: :func:`roi_figure` (eq. 20, Fig. 15), :func:`tip_steps_figure`
@@ -34,7 +34,7 @@ and scaled to the axis stage's grey levels, so that the localizer's
 thresholds apply to it (:func:`whole_frame`); the strip's own results are
 mapped back onto the frame (:func:`strip_to_image`).
 
-Conventions (SPEC section 1): ``x`` = column, ``y`` = row (downward); points
+Conventions (C1 of docs/errata.md): ``x`` = column, ``y`` = row (downward); points
 ``(x, y)`` px; ``angle_deg = atan2(dy, dx) mod 180``; Gabor ``theta = angle_deg + 90``.
 """
 
@@ -418,7 +418,7 @@ def quadrant_figure(names=("agar_gelatin_R138_01.png", "agar_L35_01.png")):
 
 
 def eq13_table(names=None):
-    """Eq. (13) as printed vs corrected on the sample needles (SPEC erratum 8).
+    """Eq. (13) as printed vs corrected on the sample needles (errata E8).
 
     For each image: the first RANSAC slope ``m`` (image coordinates, y down)
     at ``alpha``, eq. (13) as printed (:func:`needleloc.angle.eq13_literal`),
@@ -1182,7 +1182,7 @@ def check_4_1(answer) -> Check:
 
 
 def check_4_2(answer) -> Check:
-    """Exercise 2: needle angle (deg) of the line from EX2_ENTRY to EX2_TIP, SPEC convention.
+    """Exercise 2: needle angle (deg) of the line from EX2_ENTRY to EX2_TIP, conventions C3.
 
     Reference by hand: ``atan2(252, -300) = 139.97`` deg (already in [0, 180)).
     """
@@ -1234,7 +1234,7 @@ def check_4_3(answer) -> Check:
         "a": "the tuned threshold is clipped only when alpha x T_otsu > 255; at alpha = 135 it is about "
              "221 here, and the binary image at alpha is not empty: RANSAC fitted a line in it (left panel).",
         "c": "for alpha = 135 (left entry) the printed eq. (13) is right, theta = 90 + atan m; it is "
-             "wrong for alpha = 225 (SPEC erratum 8).",
+             "wrong for alpha = 225 (errata E8).",
         "d": "the localizer seeds RANSAC (rng=0) and draws hundreds of hypotheses; the line it fits "
              "is the dominant structure of the binary image at alpha, and the needle is not in it.",
     }

@@ -164,7 +164,7 @@ def interface_table(pairs=DEFAULT_PAIRS) -> pd.DataFrame:
 
 
 def thesis_examples() -> pd.DataFrame:
-    """The worked numbers of eqs. (5) and (6): as printed and as corrected (SPEC items 3, 4, 6).
+    """The worked numbers of eqs. (5) and (6): as printed and as corrected (errata E3, E4, E6 in docs/errata.md).
 
     Returns
     -------
@@ -325,7 +325,7 @@ def make_near_field_explorer(diameter_mm: float = 10.0, frequency_mhz: float = 5
 
 # ---------------------------------------------------------------- attenuation, eq. (2)
 
-SPECTRA = ("amplitude", "power")
+AMPLITUDE_OR_POWER = ("amplitude", "power")
 FORMULAS = ("20/d", "10/d")
 
 
@@ -361,8 +361,8 @@ def attenuation_demo(alpha_db_per_cm_mhz: float = 0.54, thickness_cm: float = 2.
         (least squares through the origin), ``factor`` (measured/true slope:
         1, 2 or 0.5) and ``verdict`` (text).
     """
-    if spectrum not in SPECTRA:
-        raise ValueError(f"spectrum must be one of {SPECTRA}, got {spectrum!r}")
+    if spectrum not in AMPLITUDE_OR_POWER:
+        raise ValueError(f"spectrum must be one of {AMPLITUDE_OR_POWER}, got {spectrum!r}")
     if formula not in FORMULAS:
         raise ValueError(f"formula must be one of {FORMULAS}, got {formula!r}")
     a0 = float(alpha_db_per_cm_mhz)
@@ -418,7 +418,7 @@ def make_attenuation_explorer(alpha_db_per_cm_mhz: float = 0.54, thickness_cm: f
                                              style={"description_width": "initial"}),
         "thickness_cm": w.FloatSlider(value=thickness_cm, min=0.5, max=5.0, step=0.5, description="d (cm)",
                                       continuous_update=False),
-        "spectrum": w.ToggleButtons(options=list(SPECTRA), value="amplitude", description="spectrum"),
+        "spectrum": w.ToggleButtons(options=list(AMPLITUDE_OR_POWER), value="amplitude", description="spectrum"),
         "formula": w.ToggleButtons(options=list(FORMULAS), value="20/d", description="eq. (2)")})
 
 
@@ -696,7 +696,7 @@ def check_01_1(answer) -> Check:
         return check_number(answer, expected, what="the attenuation", unit="dB/cm")
     wrong = [
         (-(10 / d) * math.log10(ratio), "you used 10/d: that is the power form of eq. (2) as the thesis "
-         "prints it; |FFT| values are amplitudes, so use 20/d (or square the ratio first). SPEC item 1."),
+         "prints it; |FFT| values are amplitudes, so use 20/d (or square the ratio first). errata E1."),
         (-20 * math.log10(ratio), "that is the loss in dB over the whole sample: divide by the thickness "
          "(2.5 cm) to get dB/cm."),
         (-10 * math.log10(ratio), "that is 10 log10 of the amplitude ratio, not divided by d: use 20/d."),
@@ -738,7 +738,7 @@ def check_01_2(answer) -> Check:
                            "put the sample at least this far from the transducer.")
     wrong = [
         (expected * 4, "that is D²/λ: eq. (6)'s (a/2)²/λ needs a = the diameter, so (D/2)²/λ = D²/(4λ). "
-         "SPEC item 4."),
+         "errata E4."),
         (expected / 4, "that is (D/2)²/(4λ): you halved the diameter and also divided by 4. "
          "N = (D/2)²/λ = D²/(4λ)."),
         (expected / 1e3, "that is in metres: the question asks for mm."),

@@ -132,7 +132,7 @@ def materials_table(sort_by=None, ascending: bool = True) -> pd.DataFrame:
 def agar_gelatin_table() -> pd.DataFrame:
     """Thesis Table 2 (agar-gelatin phantoms, Dang et al. 2009) as printed.
 
-    Percentages are per beaker, % w/w, gelatin first (SPEC item 10; see
+    Percentages are per beaker, % w/w, gelatin first (errata E10; see
     :func:`phantomkit.tables.agar_gelatin`).
     """
     return tables.agar_gelatin().drop(columns=["source"])
@@ -553,11 +553,11 @@ def check_02_1(answer) -> Check:
         (100 * frac, "that is E in percent; the question asks for millilitres of ethanol in 0.75 l."),
         (frac * 1000, "that is for 1 l; the batch is 0.75 l."),
         (frac7 * e["volume_l"] * 1000, "you used eq. (7) as printed (model='thesis-eq7'), which puts pure "
-                                       "water 28 m/s too fast at 25 °C (SPEC item 5); use the default "
+                                       "water 28 m/s too fast at 25 °C (errata E5); use the default "
                                        "corrected model."),
         (frac25 * e["volume_l"] * 1000, "that is the answer at 25 °C; the mixture is at 22 °C (the speed "
                                         "depends on temperature)."),
-        (ml / 10, "a factor 10 low: the thesis's '7.2 ml for 7.2 %' slip (SPEC item 5); E x 750 ml."),
+        (ml / 10, "a factor 10 low: the thesis's '7.2 ml for 7.2 %' slip (errata E5); E x 750 ml."),
         (e["volume_l"] * 1000 - ml, "that is the water; the question asks for the ethanol."),
     ]
     why = first_mistake(a, wrong)
@@ -587,9 +587,9 @@ def check_02_2(answer) -> Check:
     v_r = math.pi * e["diameter_cm"] ** 2 * e["height_cm"] / 1000
     wrong = [
         (expected * 2, "a factor 2 high: the source's 20 g agar are for a 2 l batch, not 1 l (or you read "
-                       "'2 % agar' as 2 % of the final gel: it is 2 % w/w of beaker B only, SPEC item 10)."),
+                       "'2 % agar' as 2 % of the final gel: it is 2 % w/w of beaker B only, errata E10)."),
         (e["gelatin_g"] * v / e["base_volume_l"], "that is the gelatin; the text names the two in swapped "
-                                                  "order ('agar and gelatin 11 % and 2 %'), SPEC item 10."),
+                                                  "order ('agar and gelatin 11 % and 2 %'), errata E10."),
         (e["agar_g"] * v_r / e["base_volume_l"], "you used the diameter as the radius: r = 5 cm."),
         (e["agar_g"], "that is the source's amount for 2 l, not scaled to the mould."),
         (e["agar_g"] * v * 1000 / e["base_volume_l"], "you scaled by cm³ as if they were litres: "
