@@ -58,7 +58,7 @@ def run(out: Path, truth_path: Path = DEFAULT_TRUTH, *, overlays: bool = True, f
         for row, (image, res) in zip(ok_rows, located):
             t = by_name[row.image]
             f = folder / "overlays" / (Path(row.image).stem + ".png")
-            cv2.imwrite(str(f), draw_overlay(image, res, truth=t if t.needle else None))
+            cv2.imwrite(str(f), draw_overlay(image, res, truth=t, pixel_mm=report.pixel_mm))
             written.append(f)
     return report, written
 

@@ -15,7 +15,7 @@ import numpy as np
 
 from needleloc.io import as_gray_u8
 
-__all__ = ["draw_overlay", "COLORS"]
+__all__ = ["draw_overlay", "caption_lines", "caption_band", "COLORS"]
 
 #: BGR colours used by :func:`draw_overlay`.
 COLORS = {
@@ -63,7 +63,186 @@ def _truth_axis(truth) -> tuple[np.ndarray | None, np.ndarray | None]:
     return (None if entry is None else entry[0]), (None if tip is None else tip[0])
 
 
-def draw_overlay(image, result, *, truth=None, legend: bool = True) -> np.ndarray:
+def _truth_angle(truth, t_entry, t_tip) -> float | None:
+    ang = _get(truth, "angle_deg")
+    if ang is not None and np.isfinite(float(ang)):
+        return float(ang) % 180.0
+    if t_entry is None or t_tip is None:
+        return None
+    d = np.asarray(t_tip, float) - np.asarray(t_entry, float)
+    if not np.any(d):
+        return None
+    return float(np.degrees(np.arctan2(d[1], d[0])) % 180.0)
+
+
+def _spacing(pixel_mm, truth, result) -> float | None:
+    for v in (pixel_mm, _get(truth, "pixel_mm"), _get(result, "pixel_mm")):
+        if v is not None and np.isfinite(float(v)) and float(v) > 0:
+            return float(v)
+    return None
+
+
+def caption_lines(result, truth=None, *, pixel_mm=None) -> list[tuple[str, str]]:
+    """The caption :func:`draw_overlay` writes below the image, as text.
+
+    Parameters
+    ----------
+    result : Localization or None
+        As for :func:`draw_overlay`.
+    truth : mapping or object, optional
+        As for :func:`draw_overlay`; it may also carry ``angle_deg`` (else the
+        angle of its entry -> tip line is used), ``needle`` (False: the frame
+        has no needle) and ``pixel_mm``.
+    pixel_mm : float, optional
+        Pixel spacing (mm per px) for the tip error in mm; defaults to the
+        truth's ``pixel_mm``, then the result's.
+
+    Returns
+    -------
+    list of (str, str)
+        ``(text, colour)`` items in reading order, ``colour`` a key of
+        :data:`COLORS`. Items with colour ``"text"`` are sentences, each on a
+        line of its own: the result (angle and score, or why no needle was
+        found), then, with a truth, the error against it (angle error in deg,
+        tip error in mm, or in px without a pixel spacing) or what was missed.
+        The other items are the colour key (``"axis"``, ``"tip"``, ...), laid
+        out side by side.
+
+    Examples
+    --------
+    >>> res = dict(found=True, angle_deg=31.0, score=0.9, axis=[[0, 0], [100, 60]],
+    ...            tip=[100, 60], roi=None)
+    >>> truth = {"entry": [0, 0], "tip": [103, 64], "angle_deg": 32.0}
+    >>> caption_lines(res, truth, pixel_mm=0.1)[:2]
+    [('needle 31.0 deg, score 0.90', 'text'), ('error vs truth: angle 1.0 deg, tip 0.50 mm', 'text')]
+    """
+    items: list[tuple[str, str]] = []
+    found = bool(_get(result, "found")) if result is not None else False
+    t_entry, t_tip = _truth_axis(truth)
+    has_truth = t_entry is not None or t_tip is not None
+    truth_no_needle = truth is not None and _get(truth, "needle") is False
+    if result is not None:
+        if found:
+            ang, score = _get(result, "angle_deg"), _get(result, "score")
+            txt = "needle"
+            if ang is not None:
+                txt += f" {float(ang):.1f} deg"
+            if score is not None:
+                txt += f", score {float(score):.2f}"
+            items.append((txt, "text"))
+        else:
+            items.append((f"no needle: {_get(result, 'reason') or 'not found'}", "text"))
+    tip = _as_points(_get(result, "tip"), 1) if found else None
+    t_ang = _truth_angle(truth, t_entry, t_tip) if has_truth else None
+    if result is not None and found and has_truth:
+        parts = []
+        ang = _get(result, "angle_deg")
+        if ang is not None and t_ang is not None:
+            d = abs(float(ang) - t_ang) % 180.0
+            parts.append(f"angle {min(d, 180.0 - d):.1f} deg")
+        if tip is not None and t_tip is not None:
+            e_px = float(np.hypot(*(tip[0] - t_tip)))
+            px = _spacing(pixel_mm, truth, result)
+            parts.append(f"tip {e_px * px:.2f} mm" if px is not None
+                         else f"tip {e_px:.1f} px (no pixel size given)")
+        if parts:
+            items.append(("error vs truth: " + ", ".join(parts), "text"))
+    elif result is not None and found and truth_no_needle:
+        items.append(("false detection: the truth has no needle", "text"))
+    elif result is not None and not found and has_truth:
+        at = f" at {t_ang:.1f} deg" if t_ang is not None else ""
+        items.append((f"missed: the truth has a needle{at}", "text"))
+    elif result is not None and not found and truth_no_needle:
+        items.append(("correct: the truth has no needle either", "text"))
+    if found and _as_points(_get(result, "axis"), 2) is not None:
+        items.append(("axis", "axis"))
+    if tip is not None:
+        items.append(("tip", "tip"))
+    if found and _as_points(_get(result, "roi"), 4) is not None:
+        items.append(("ROI (eq. 20)", "roi"))
+    if _get(result, "region") is not None:
+        items.append(("imaging region", "region"))
+    if has_truth:
+        items.append(("ground truth", "truth"))
+    return items
+
+
+def _wrap(text: str, font, fs: float, width: int) -> list[str]:
+    words, lines, cur = text.split(), [], ""
+    for wd in words:
+        cand = wd if not cur else cur + " " + wd
+        if cur and cv2.getTextSize(cand, font, fs, 1)[0][0] > width:
+            lines.append(cur)
+            cur = wd
+        else:
+            cur = cand
+    return lines + ([cur] if cur else [])
+
+
+def _caption_band(items, width: int) -> np.ndarray:
+    """A dark grey ``(h, width, 3)`` band with the caption items written on it."""
+    font = cv2.FONT_HERSHEY_SIMPLEX
+    fs = max(0.45, 0.6 * width / 640)          # 12 px capitals on a 640 px frame, 10 px at least
+    thick = 1 if fs < 0.9 else 2
+    pad = int(round(8 * fs / 0.6))
+    (_, cap), base = cv2.getTextSize("Ag", font, fs, thick)
+    line_h = cap + base + pad // 2
+    usable = width - 2 * pad
+    rows: list[list[tuple[str, str, int]]] = []   # per row: (text, colour key, x)
+    key_row: list[tuple[str, str, int]] | None = None
+    for text, key in items:
+        if key == "text":
+            rows += [[(ln, key, pad)] for ln in _wrap(text, font, fs, usable)]
+            key_row = None
+            continue
+        seg_w = cv2.getTextSize(text, font, fs, thick)[0][0] + 3 * cap   # swatch, label, gap
+        x = pad if key_row is None else key_row[-1][2]
+        if key_row is None or x + seg_w > width - pad:
+            key_row, x = [], pad
+            rows.append(key_row)
+        key_row.append((text, key, x))
+        key_row.append(("", "", x + seg_w))   # where the next item starts
+    h = max(1, len(rows)) * line_h + pad
+    band = np.full((h, width, 3), 40, np.uint8)   # dark grey: set apart from black image borders
+    for i, row in enumerate(rows):
+        yb = pad // 2 + i * line_h + cap + pad // 4
+        for text, key, x in row:
+            if not key:
+                continue
+            color = COLORS[key]
+            if key != "text":   # a colour swatch before the label
+                cv2.rectangle(band, (x, yb - cap), (x + cap, yb), color, -1)
+                x += int(1.5 * cap)
+            cv2.putText(band, text, (x, yb), font, fs, color, thick, cv2.LINE_AA)
+    return band
+
+
+def caption_band(result, truth=None, *, width: int, pixel_mm=None) -> np.ndarray:
+    """The caption of :func:`caption_lines` written on a band ``width`` px wide.
+
+    For a picture drawn at another scale than the frame: draw the overlay
+    with ``legend=False``, resize it, and stack this band below it.
+
+    Parameters
+    ----------
+    result, truth, pixel_mm
+        As for :func:`caption_lines`.
+    width : int
+        Width of the band in px (the text size follows it, at least 12 px
+        capitals on 640 px; long sentences are wrapped).
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(h, width, 3)`` uint8 BGR image, dark grey.
+    """
+    width = int(width)
+    if width < 16:
+        raise ValueError(f"width must be at least 16 px, got {width}")
+    return _caption_band(caption_lines(result, truth, pixel_mm=pixel_mm), width)
+
+
+def draw_overlay(image, result, *, truth=None, legend: bool = True, pixel_mm=None) -> np.ndarray:
     """Draw the needle axis, the ROI rectangle and the tip over an image.
 
     Parameters
@@ -85,13 +264,22 @@ def draw_overlay(image, result, *, truth=None, legend: bool = True) -> np.ndarra
         ``truth.json`` or a :class:`needleloc.evaluate.TruthImage`; drawn in
         magenta (a thin line and a square around the tip).
     legend : bool, optional
-        Write a legend (colours, angle, score or the reason for no needle) in
-        the bottom-left corner (default True).
+        Add a caption band below the image (default True): the result (angle
+        and score, or why no needle was found), the error against the truth
+        when one is given (angle in deg, tip in mm when a pixel spacing is
+        known), and the colour key; see :func:`caption_lines`. The image
+        itself is not covered.
+    pixel_mm : float, optional
+        Pixel spacing (mm per px) for the tip error; defaults to the truth's
+        ``pixel_mm``, then the result's.
 
     Returns
     -------
     numpy.ndarray
-        ``(H, W, 3)`` uint8 BGR image (write it with ``cv2.imwrite``).
+        ``(H, W, 3)`` uint8 BGR image without a legend, ``(H + h, W, 3)``
+        with one (the caption band of height ``h`` below the image); the
+        first ``H`` rows are the same either way. Write it with
+        ``cv2.imwrite``.
     """
     gray = as_gray_u8(image)
     out = cv2.cvtColor(gray, cv2.COLOR_GRAY2BGR)
@@ -133,35 +321,6 @@ def draw_overlay(image, result, *, truth=None, legend: bool = True) -> np.ndarra
         cv2.line(out, (c[0], c[1] - d), (c[0], c[1] + d), COLORS["tip"], th, cv2.LINE_AA, _SHIFT)
 
     if legend:
-        lines: list[tuple[str, tuple[int, int, int]]] = []
-        if result is not None:
-            if found:
-                ang = _get(result, "angle_deg")
-                score = _get(result, "score")
-                txt = "needle"
-                if ang is not None:
-                    txt += f" {float(ang):.1f} deg"
-                if score is not None:
-                    txt += f"  score {float(score):.2f}"
-                lines.append((txt, COLORS["text"]))
-                lines.append(("axis", COLORS["axis"]))
-                lines.append(("tip", COLORS["tip"]))
-            else:
-                reason = _get(result, "reason") or "not found"
-                lines.append((f"no needle: {reason}", COLORS["text"]))
-            if roi is not None:
-                lines.append(("ROI (eq. 20)", COLORS["roi"]))
-            if region is not None:
-                lines.append(("imaging region", COLORS["region"]))
-        if t_tip is not None or t_entry is not None:
-            lines.append(("ground truth", COLORS["truth"]))
-        # bottom-left corner: needles enter at the top, and convex sectors are black there
-        font = cv2.FONT_HERSHEY_SIMPLEX
-        fs = 0.4 * th
-        sizes = [cv2.getTextSize(text, font, fs, 1) for text, _ in lines]
-        y = h - 4 - sum(tht + base + 4 for (_, tht), base in sizes)
-        for (text, color), ((tw, tht), base) in zip(lines, sizes):
-            cv2.rectangle(out, (2, y), (6 + tw, y + tht + base + 2), (0, 0, 0), -1)
-            cv2.putText(out, text, (4, y + tht + 1), font, fs, color, 1, cv2.LINE_AA)
-            y += tht + base + 4
+        # below the image, so that nothing of the image is covered
+        out = np.vstack([out, caption_band(result, truth, width=w, pixel_mm=pixel_mm)])
     return out

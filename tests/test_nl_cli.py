@@ -142,12 +142,13 @@ def test_overlays_written(stand_in, images, tmp_path, capsys):
     out_dir = tmp_path / "ov" / "deep"
     code, _, _ = run(["locate", *images, "--save-overlay", str(out_dir), "--json"], capsys)
     assert code == 0
-    for p in images:
+    for p, found in zip(images, (True, False, True)):
         f = out_dir / f"{Path(p).stem}_overlay.png"
         ov = cv2.imread(str(f), cv2.IMREAD_UNCHANGED)
-        assert ov is not None and ov.shape == (120, 160, 3)
+        assert ov is not None and ov.shape[1:] == (160, 3) and ov.shape[0] > 120  # caption band below
         grey = cv2.imread(p, cv2.IMREAD_GRAYSCALE)
-        assert not np.array_equal(ov[..., 0], grey)  # something was drawn
+        # the needle is drawn over a found frame; a frame without one stays as it was
+        assert np.array_equal(ov[:120, :, 0], grey) != found
 
 
 @pytest.mark.parametrize(
@@ -386,7 +387,8 @@ def test_draw_overlay_not_found_and_legend():
     plain = draw_overlay(img, res, legend=False)
     assert np.all(plain == 60)  # nothing to draw
     with_legend = draw_overlay(img, res)
-    assert (with_legend != 60).any(axis=2)[150:, :150].any()  # legend text at the bottom left
+    assert with_legend.shape[0] > 200 and np.all(with_legend[:200] == 60)  # caption below, image untouched
+    assert (with_legend[200:] != with_legend[200, 0]).any()  # the caption's text
     assert np.all(draw_overlay(img, None, legend=False) == 60)
 
 

@@ -20,7 +20,7 @@ def test_demo_writes_results_summary_and_overlays(tmp_path, capsys):
     overlays = sorted((tmp_path / "needle" / "overlays").glob("*.png"))
     assert len(overlays) == n
     img = cv2.imread(str(overlays[0]), cv2.IMREAD_COLOR)
-    assert img.shape == (480, 640, 3)
+    assert img.shape[1:] == (640, 3) and img.shape[0] > 480   # the frame and its caption band below
     summary = (tmp_path / "needle" / "summary.txt").read_text()
     assert "detection rate" in summary and "2.29 deg" in summary
     assert "Results written to" in out

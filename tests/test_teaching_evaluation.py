@@ -78,7 +78,8 @@ def test_error_and_overlay_figures():
     fig = ev.overlay_figure(names, title="worst")
     shown = [ax for ax in fig.get_axes() if ax.get_images()]
     assert len(shown) == 2 and names[0] in shown[0].get_title()
-    assert shown[0].get_images()[0].get_array().shape == (240, 320, 3)
+    h, w, c = shown[0].get_images()[0].get_array().shape   # the 640 x 480 frame and its caption below
+    assert w == 640 and h > 480 and c == 3
     with pytest.raises(ValueError):
         ev.overlay_figure(["nope.png"])
     with pytest.raises(ValueError):

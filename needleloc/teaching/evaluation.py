@@ -293,7 +293,6 @@ def error_figure(run: SampleRun | None = None):
 
 def overlay_figure(names, run: SampleRun | None = None, *, title: str = ""):
     """Overlays (detected axis green, tip red, ROI amber, truth magenta) of sample images."""
-    import cv2
     from needleloc.io import read_image
     from needleloc.overlay import draw_overlay
 
@@ -313,14 +312,14 @@ def overlay_figure(names, run: SampleRun | None = None, *, title: str = ""):
             raise ValueError(f"unknown image {name!r}")
         t = by[name]
         img = read_image(t.path)
-        ov = draw_overlay(img, run.results.get(name), truth=t if t.needle else None)
-        ov = cv2.resize(ov, (ov.shape[1] // 2, ov.shape[0] // 2), interpolation=cv2.INTER_AREA)
+        # full resolution: the caption band below the frame stays readable
+        ov = draw_overlay(img, run.results.get(name), truth=t, pixel_mm=run.report.pixel_mm)
         ax.imshow(_bgr_to_rgb(ov))
         r = rows[name]
         txt = name
         if r.tip_error_mm is not None:
             txt += f"\nangle err {r.angle_error_deg:.2f} deg, tip err {r.tip_error_mm:.2f} mm"
-        ax.set_title(txt, fontsize=8)
+        ax.set_title(txt, fontsize=11)
         ax.set_axis_off()
     for ax in axes[n:]:
         ax.set_axis_off()
@@ -520,14 +519,17 @@ def stress_figure(sweeps):
 def _overlay_rgb(s, r, scale=2):
     import cv2
 
-    from needleloc.overlay import draw_overlay
+    from needleloc.overlay import caption_band, draw_overlay
 
     t = s.truth
-    truth = {"entry": t.entry, "tip": t.tip} if t.has_needle else None
-    ov = draw_overlay(s.image, r, truth=truth)
+    truth = ({"entry": t.entry, "tip": t.tip, "angle_deg": t.angle_deg} if t.has_needle
+             else {"needle": False})
+    ov = draw_overlay(s.image, r, truth=truth, legend=False)
     if scale > 1:
         ov = cv2.resize(ov, (ov.shape[1] // scale, ov.shape[0] // scale), interpolation=cv2.INTER_AREA)
-    return _bgr_to_rgb(ov)
+    # the caption is written at the size shown, so that it stays readable
+    band = caption_band(r, truth, width=ov.shape[1])   # mm from the result's pixel_mm
+    return _bgr_to_rgb(np.vstack([ov, band]))
 
 
 def _case_title(s, err):
@@ -551,7 +553,7 @@ def stress_overlays(cases):
     for ax, (label, kw) in zip(axes, cases):
         s, r, err = stress_case(**kw)
         ax.imshow(_overlay_rgb(s, r))
-        ax.set_title(f"{label}\n{_case_title(s, err)}", fontsize=8)
+        ax.set_title(f"{label}\n{_case_title(s, err)}", fontsize=11)
         ax.set_axis_off()
     for ax in axes[len(cases):]:
         ax.set_axis_off()
@@ -572,7 +574,7 @@ def render_stress(contrast: float = 3.0, angle_deg: float = 40.0, shaft_mm: floa
     ax = fig.subplots()
     ax.imshow(_overlay_rgb(s, r))
     ax.set_title(f"contrast {contrast:.2f}x, {angle_deg:.0f} deg, shaft {shaft_mm:.0f} mm, seed {seed}\n"
-                 + _case_title(s, err), fontsize=9)
+                 + _case_title(s, err), fontsize=11)
     ax.set_axis_off()
     return fig
 
@@ -680,7 +682,7 @@ def filter_figure(image_name: str = "agar_R130_01.png"):
         ax.imshow(o[::2, ::2], cmap="gray")
         ax.plot([tr.entry[0] / 2, tr.tip[0] / 2], [tr.entry[1] / 2, tr.tip[1] / 2], "m:", lw=1)
         ax.set_title(f"({letter}) {name}\nAUC {tab.loc[name, 'auc']:.2f}, "
-                     f"rest as bright as the shaft {100 * tab.loc[name, 'bright_off']:.0f} %", fontsize=8)
+                     f"rest as bright as the shaft {100 * tab.loc[name, 'bright_off']:.0f} %", fontsize=11)
         ax.set_axis_off()
     fig.suptitle(f"Reproduces Fig. 8 of the source on {image_name} (truth dotted), with a number per panel")
     return fig

@@ -274,9 +274,9 @@ def relation_figure(name: str = "water_L45_01.png"):
         label = "octave: sigma = 0.56 lambda" if rel == "octave" else "thesis eq. 9: lambda = 0.56 sigma"
         axs[0, j].imshow(k, cmap="RdBu_r")
         axs[0, j].set_title(f"{label}\nsigma = {s:.1f} px, lambda = {lam:.1f} px, {k.shape[0]} px kernel",
-                            fontsize=9)
+                            fontsize=11)
         axs[1, j].imshow(_display(np.maximum(resp, 0), 2), cmap="gray")
-        axs[1, j].set_title(f"positive part of I_g on {name}\nshaft contrast {c:.1f}", fontsize=9)
+        axs[1, j].set_title(f"positive part of I_g on {name}\nshaft contrast {c:.1f}", fontsize=11)
         for ax in axs[:, j]:
             ax.set_xticks([])
             ax.set_yticks([])
@@ -345,13 +345,13 @@ def filter_bank_figure(name: str = "agar_gelatin_L60_01.png", thetas_deg=range(9
     axs = np.atleast_1d(fig.subplots(nrow, ncol)).ravel()
     axs[0].imshow(_display(img, 2), cmap="gray")
     axs[0].set_title(f"raw: {name}\nneedle at {t.angle_deg:.0f} deg (theta {t.angle_deg + 90:.0f})",
-                     fontsize=9)
+                     fontsize=11)
     vmax = float(np.percentile(np.maximum(bank, 0), 99.9))
     for ax, th, resp in zip(axs[1:], thetas, bank):
         c = line_contrast(resp, t.entry, t.tip, lam) if t.needle else float("nan")
         ax.imshow(_display(np.maximum(resp, 0), 2), cmap="gray", vmin=0, vmax=vmax)
         ax.set_title(f"theta = {th:.0f} deg (lines at {(th - 90) % 180:.0f} deg)\ncontrast {c:.1f}",
-                     fontsize=9)
+                     fontsize=11)
     for ax in axs:
         ax.set_xticks([])
         ax.set_yticks([])
@@ -443,7 +443,7 @@ def comparison_figure(name: str = "gelatin_L25_01.png", *, thresholds=(128, 180)
     for ax, (title, im, c) in zip(axs, panels):
         vmax = float(np.percentile(im, 99.8)) if im.dtype != np.uint8 else 255
         ax.imshow(_display(im, 2), cmap="gray", vmin=0, vmax=vmax or None)
-        ax.set_title(title + (f"\nshaft contrast {c:.1f}" if c is not None else ""), fontsize=9)
+        ax.set_title(title + (f"\nshaft contrast {c:.1f}" if c is not None else ""), fontsize=11)
         ax.set_xticks([])
         ax.set_yticks([])
     fig.suptitle(f"Reproduces Fig. 8 of the source: needle enhancement methods on {name} "
@@ -503,22 +503,22 @@ def render_gabor(sigma: float = 13.1, lambd: float = 23.3, theta_deg: float = 12
     fig = new_figure(figsize=(11, 3.5), layout="constrained")
     axs = fig.subplots(1, 3, width_ratios=[1, 1, 1.6])
     axs[0].imshow(re, cmap="RdBu_r", vmin=-1, vmax=1)
-    axs[0].set_title("Re{g}", fontsize=9)
+    axs[0].set_title("Re{g}", fontsize=11)
     axs[1].imshow(im, cmap="RdBu_r", vmin=-1, vmax=1)
-    axs[1].set_title("Im{g} (the line filter)", fontsize=9)
+    axs[1].set_title("Im{g} (the line filter)", fontsize=11)
     axs[2].imshow(_display(pos, step), cmap="gray")
     if t.needle:
         c = line_contrast(resp, t.entry, t.tip, lam)
         good = _gabor.theta_from_angle(t.angle_deg)
         axs[2].set_title(f"I_g (positive part), shaft contrast {c:.1f}\n"
-                         f"needle at {t.angle_deg:.0f} deg: best theta = {good:.0f} deg", fontsize=9)
+                         f"needle at {t.angle_deg:.0f} deg: best theta = {good:.0f} deg", fontsize=11)
     else:
-        axs[2].set_title("I_g (positive part), no needle in this image", fontsize=9)
+        axs[2].set_title("I_g (positive part), no needle in this image", fontsize=11)
     for ax in axs:
         ax.set_xticks([])
         ax.set_yticks([])
     fig.suptitle(f"{image}: sigma = {sigma:.1f} px, lambda = {lam:.1f} px ({relation}), "
-                 f"theta = {theta_deg:.0f} deg, kernel {ksize} x {ksize} px", fontsize=10)
+                 f"theta = {theta_deg:.0f} deg, kernel {ksize} x {ksize} px", fontsize=11)
     return fig
 
 

@@ -341,7 +341,7 @@ def candidates_figure(name: str = "water_L45_01.png"):
     a0.set_xlim(0, w - 1)
     a0.set_ylim(h - 1, 0)
     where = "imaging region: the whole frame" if kind == "full" else f"imaging region ({kind}) in cyan"
-    a0.set_title(f"{name}: {n} line candidate(s), numbered by rank; {where}", fontsize=9)
+    a0.set_title(f"{name}: {n} line candidate(s), numbered by rank; {where}", fontsize=11)
     _off(a0)
     probs = [float(hyp.probabilities[i]) for i in order]
     none = max(0.0, 1.0 - sum(probs))
@@ -359,7 +359,7 @@ def candidates_figure(name: str = "water_L45_01.png"):
     a1.legend(fontsize=8, loc="upper right")
     state = (f"found at {res.angle_deg:.1f} deg, score {res.score:.2f}" if res.found
              else f"not found: {res.reason}")
-    a1.set_title(f"Candidate scores (evidence -> probability): {state}", fontsize=9)
+    a1.set_title(f"Candidate scores (evidence -> probability): {state}", fontsize=11)
     return fig
 
 
@@ -385,28 +385,28 @@ def quadrant_figure(names=("agar_gelatin_R138_01.png", "agar_L35_01.png")):
         pre = _quadrant_pre(nm)
         g_alpha = np.maximum(_gabor.gabor_filter(pre, q0.alpha_deg, s, lam, method="fft"), 0)
         row[0].imshow(_display(img, 2), cmap="gray")
-        row[0].set_title(f"raw: {nm}", fontsize=8)
+        row[0].set_title(f"raw: {nm}", fontsize=11)
         row[1].imshow(_display(g_alpha, 2), cmap="gray")
-        row[1].set_title(f"Gabor at alpha = {q0.alpha_deg:.0f} deg ({ent} entry)", fontsize=8)
+        row[1].set_title(f"Gabor at alpha = {q0.alpha_deg:.0f} deg ({ent} entry)", fontsize=11)
         row[2].imshow(q0.binary, cmap="gray")
         if q0.fit is not None:
             _line(row[2], q0.fit.endpoints(), color="lime", lw=1.5)
-        row[2].set_title(f"RANSAC at alpha: m = {q0.slope:.3f}", fontsize=8)
+        row[2].set_title(f"RANSAC at alpha: m = {q0.slope:.3f}", fontsize=11)
         if q1.theta_deg is not None:
             g_theta = np.maximum(_gabor.gabor_filter(pre, q1.theta_deg, s, lam, method="fft"), 0)
             row[3].imshow(_display(g_theta, 2), cmap="gray")
             row[3].set_title(f"Gabor at theta = {q1.theta_deg:.2f} deg\n(eq. 13 corrected, refined)",
-                             fontsize=8)
+                             fontsize=11)
         else:
             row[3].imshow(_display(img, 2), cmap="gray")
-            row[3].set_title("the quadrant method found no line", fontsize=8)
+            row[3].set_title("the quadrant method found no line", fontsize=11)
         row[4].imshow(_rgb(draw_overlay(img, res, truth=t, legend=False)))
         if q1.fit is not None:
             _line(row[4], q1.fit.endpoints(), color="c", lw=1, ls="--")
         quad = "none" if q1.angle_deg is None else f"{q1.angle_deg:.2f}"
         loc = f"{res.angle_deg:.2f}" if res.found else "not found"
         row[4].set_title(f"quadrant {quad} deg (cyan dashed),\nlocalizer {loc} deg (truth {t.angle_deg:.0f})",
-                         fontsize=8)
+                         fontsize=11)
         h, w = img.shape
         row[4].set_xlim(0, w - 1)
         row[4].set_ylim(h - 1, 0)
@@ -474,23 +474,23 @@ def binarization_figure(name: str = "agar_L35_01.png"):
     fig = new_figure(figsize=(13, 5.8), layout="constrained")
     axs = fig.subplots(2, 4).ravel()
     axs[0].imshow(img, cmap="gray")
-    axs[0].set_title(f"(a) raw {name}", fontsize=8)
+    axs[0].set_title(f"(a) raw {name}", fontsize=11)
     if wf is not None:
         thr = wf.thresholds
         axs[1].imshow(wf.u8, cmap="gray")
         _closed(axs[1], wf.band, color="orange", lw=0.8)
-        axs[1].set_title(f"(b) Gabor, theta = {wf.theta_deg:.1f} deg; band (orange)", fontsize=8)
+        axs[1].set_title(f"(b) Gabor, theta = {wf.theta_deg:.1f} deg; band (orange)", fontsize=11)
         axs[2].imshow(wf.median, cmap="gray")
-        axs[2].set_title("(c) median 7 x 7 (uint8)", fontsize=8)
+        axs[2].set_title("(c) median 7 x 7 (uint8)", fontsize=11)
         axs[3].imshow(wf.median > thr.otsu, cmap="gray")
         axs[3].set_title(f"(d) Otsu, T = {thr.otsu:.0f} ({_white(wf.band_medians, thr.otsu):.1%} of "
-                         "the band white)", fontsize=8)
+                         "the band white)", fontsize=11)
     ax_fit, tip = S.axis, S.tip
     if ax_fit is not None:
         b_img = strip_to_image(ax_fit.gabor.strip, ax_fit.binary, img.shape)
         axs[4].imshow(b_img, cmap="gray")
         kind = ax_fit.threshold_kind
-        axs[4].set_title(f"(e) in the band: {kind} T = {ax_fit.threshold:.0f} + erosion/dilation", fontsize=8)
+        axs[4].set_title(f"(e) in the band: {kind} T = {ax_fit.threshold:.0f} + erosion/dilation", fontsize=11)
         axs[5].imshow(b_img, cmap="gray")
         pts = ax_fit.points
         inl = pts[ax_fit.line.inliers] if len(pts) else pts
@@ -498,16 +498,16 @@ def binarization_figure(name: str = "agar_L35_01.png"):
             axs[5].plot(pts[:, 0], pts[:, 1], ",", color="r")
             axs[5].plot(inl[:, 0], inl[:, 1], ",", color="c")
         _line(axs[5], [ax_fit.start, ax_fit.end], color="lime", lw=1.5)
-        axs[5].set_title(f"(f) RANSAC: {len(inl)} of {len(pts)} points inliers", fontsize=8)
+        axs[5].set_title(f"(f) RANSAC: {len(inl)} of {len(pts)} points inliers", fontsize=11)
     axs[6].imshow(img, cmap="gray")
     if res.roi is not None:
         _closed(axs[6], res.roi, color="orange", lw=1)
-    axs[6].set_title("(g) ROI of eq. (20)", fontsize=8)
+    axs[6].set_title("(g) ROI of eq. (20)", fontsize=11)
     if tip is not None:
         st = tip.strip
         axs[7].imshow(strip_to_image(st, tip.binary, img.shape, row0=st.half - (tip.binary.shape[0] - 1) // 2,
                                      col0=st.pad), cmap="gray")
-    axs[7].set_title("(h) binarized ROI (tip stage)", fontsize=8)
+    axs[7].set_title("(h) binarized ROI (tip stage)", fontsize=11)
     for ax in axs:
         _frame_limits(ax, img.shape)
         _off(ax)
@@ -566,19 +566,19 @@ def entropy_figure(names=("agar_L35_01.png", "gelatin_L40_01.png", "water_ethano
         for ax in row:
             _off(ax)
         if wf is None:
-            row[0].set_title(f"{nm}: no line candidate", fontsize=8)
+            row[0].set_title(f"{nm}: no line candidate", fontsize=11)
             continue
         th, med = wf.thresholds, wf.median
         row[0].imshow(_display(med, 2), cmap="gray")
         _closed(row[0], wf.band / 2, color="orange", lw=0.8)
         _frame_limits(row[0], _display(med, 2).shape)
-        row[0].set_title(f"{nm}: median of Gabor", fontsize=8)
+        row[0].set_title(f"{nm}: median of Gabor", fontsize=11)
         for ax, kind in zip(row[1:], ("otsu", "tuned", "mean")):
             T = th.get(kind)
             ax.imshow(_display(med > T, 2), cmap="gray")
             extra = f", alpha = {th.alpha:.2f}" + (" (clipped)" if th.clipped else "") if kind == "tuned" else ""
             ax.set_title(f"{kind}: T = {T:.0f}{extra}, {_white(wf.band_medians, T):.1%} of the band",
-                         fontsize=8)
+                         fontsize=11)
     fig.suptitle("Reproduces Fig. 16 of the source: entropy-based tuning of Otsu's threshold "
                  "(eqs. 21-26) on different phantoms")
     return fig
@@ -611,7 +611,7 @@ def roi_figure(name: str = "agar_L35_01.png", *, thickness_px: float = 60.0):
     a0.set_aspect("equal")
     a0.set_xlabel("x (px)")
     a0.set_ylabel("y (px, down)")
-    a0.set_title(f"eq. (20) with N = {thickness_px:.0f} px", fontsize=9)
+    a0.set_title(f"eq. (20) with N = {thickness_px:.0f} px", fontsize=11)
     img, _ = load_sample(name)
     res = localize(name)
     a1.imshow(img, cmap="gray")
@@ -619,7 +619,7 @@ def roi_figure(name: str = "agar_L35_01.png", *, thickness_px: float = 60.0):
     _line(a1, res.axis, color="lime", lw=1)
     a1.set_xlim(0, img.shape[1] - 1)
     a1.set_ylim(img.shape[0] - 1, 0)
-    a1.set_title(f"the localizer's ROI on {name} (N = 2 needle thicknesses)", fontsize=9)
+    a1.set_title(f"the localizer's ROI on {name} (N = 2 needle thicknesses)", fontsize=11)
     _off(a1)
     fig.suptitle("Reproduces Fig. 15 of the source: needle region of interest coordinates")
     return fig
@@ -714,19 +714,19 @@ def tip_steps_figure(name: str = "agar_L50_01.png"):
     gs = fig.add_gridspec(4, 3)
     a = fig.add_subplot(gs[0, 0])
     a.imshow(img, cmap="gray")
-    a.set_title(f"(a) raw {name}", fontsize=8)
+    a.set_title(f"(a) raw {name}", fontsize=11)
     b = fig.add_subplot(gs[0, 1])
     b.imshow(img, cmap="gray")
     _closed(b, tip.roi, color="orange", lw=1)
-    b.set_title(f"(b-c) ROI, angle {res.angle_deg:.2f} deg (theta = {res.theta_deg:.2f})", fontsize=8)
+    b.set_title(f"(b-c) ROI, angle {res.angle_deg:.2f} deg (theta = {res.theta_deg:.2f})", fontsize=11)
     d = fig.add_subplot(gs[0, 2])
     d.imshow(wf.median > thr.otsu, cmap="gray")
     d.set_title(f"(d) Otsu T = {thr.otsu:.0f} over the frame: {_white(wf.median, thr.otsu):.1%} white",
-                fontsize=8)
+                fontsize=11)
     f = fig.add_subplot(gs[1, 2])
     f.imshow(wf.median > thr.get(tip_kind), cmap="gray")
     f.set_title(f"(f) {tip_kind} T = {thr.get(tip_kind):.0f} over the frame: "
-                f"{_white(wf.median, thr.get(tip_kind)):.1%} white", fontsize=8)
+                f"{_white(wf.median, thr.get(tip_kind)):.1%} white", fontsize=11)
     tm = tip.tip_map
     panels = [(gs[1, 0:2], tip_binary_at(res, "otsu"), "gray", "(e) ROI strip binarized at Otsu"),
               (gs[2, 0:2], tip.binary, "gray", f"(g) ROI strip binarized at {tip_kind} T = {thr.get(tip_kind):.0f}"),
@@ -736,7 +736,7 @@ def tip_steps_figure(name: str = "agar_L50_01.png"):
     for spec, im, cmap, title in panels:
         ax = fig.add_subplot(spec)
         ax.imshow(im, cmap=cmap, aspect="auto", interpolation="nearest")
-        ax.set_title(title + "; columns along the axis from the entry side", fontsize=8)
+        ax.set_title(title + "; columns along the axis from the entry side", fontsize=11)
         strips.append(ax)
     strips[-1].axvline(tm.col, color="c", lw=0.8)
     strips[-1].axvline(tip.columns[2], color="lime", lw=0.8)
@@ -747,7 +747,7 @@ def tip_steps_figure(name: str = "agar_L50_01.png"):
     ax_i.set_ylim(y0 + 80, y0 - 80)
     err = (f", {np.hypot(*(tip.tip - t.tip)) * PIXEL_MM:.2f} mm from the truth (magenta)"
            if t.needle else "")
-    ax_i.set_title(f"(i) estimated tip (red){err}", fontsize=8)
+    ax_i.set_title(f"(i) estimated tip (red){err}", fontsize=11)
     for ax in (a, b, d, f, ax_i, *strips):
         _off(ax)
     fig.suptitle("Reproduces Fig. 19 of the source: needle tip estimation steps")
@@ -862,7 +862,7 @@ def tip_map_3d(name: str, ax=None, *, step: int = 5):
     ax.set_zlabel("P(T|+) / max", fontsize=8)
     ax.view_init(elev=40, azim=-75)
     ax.tick_params(labelsize=7)
-    ax.set_title(name if res.found else f"{name} (not found: {res.reason})", fontsize=9)
+    ax.set_title(name if res.found else f"{name} (not found: {res.reason})", fontsize=11)
     ax.legend(fontsize=7, loc="upper left")
     return ax
 
@@ -923,7 +923,7 @@ def overlay_grid(ncols: int = 6, step: int = 2):
                    else "MISSED")
         else:
             sub = "no needle: " + ("rejected" if not row.found else "FALSE DETECTION")
-        ax.set_title(f"{row.image[:-7]}\n{sub}", fontsize=7)
+        ax.set_title(f"{row.image[:-7]}\n{sub}", fontsize=11)
         _off(ax)
     for ax in axs[len(rows):]:
         ax.set_visible(False)
@@ -955,20 +955,20 @@ def failure_figure(name: str = "agar_L08_01.png"):
         _line(axs[0], q0.fit.endpoints(), color="lime", lw=1.5)
     _line(axs[0], [t.entry, t.tip], color="m", lw=0.8, ls="--")
     axs[0].set_title(f"Gabor at alpha = {q0.alpha_deg:.0f} deg;\nfirst RANSAC line at "
-                     f"{'none' if q0.fit is None else format(q0.fit.angle_deg, '.1f')} deg", fontsize=8)
+                     f"{'none' if q0.fit is None else format(q0.fit.angle_deg, '.1f')} deg", fontsize=11)
     axs[1].imshow(img, cmap="gray")
     _line(axs[1], [t.entry, t.tip], color="m", lw=0.8, ls="--")
     if q1.fit is None:
-        axs[1].set_title(f"quadrant method (entry={ent}): no line", fontsize=8)
+        axs[1].set_title(f"quadrant method (entry={ent}): no line", fontsize=11)
     else:
         _line(axs[1], q1.fit.endpoints(), color="lime", lw=1.5)
         e = float(_evaluate.angle_error_deg(q1.angle_deg, t.angle_deg))
         axs[1].set_title(f"quadrant method (entry={ent}): {q1.angle_deg:.1f} deg,\n"
-                         f"error {e:.1f} deg", fontsize=8)
+                         f"error {e:.1f} deg", fontsize=11)
     axs[2].imshow(_rgb(draw_overlay(img, ra, truth=t, legend=False)))
     state = "found" if ra.found else f"not found:\n{ra.reason}"
     ang = "" if ra.angle_deg is None else f"{ra.angle_deg:.1f} deg, "
-    axs[2].set_title(f"localizer (line candidates, no hint): {ang}{state}", fontsize=8)
+    axs[2].set_title(f"localizer (line candidates, no hint): {ang}{state}", fontsize=11)
     for ax in axs:
         _frame_limits(ax, img.shape)
         _off(ax)
@@ -1081,7 +1081,7 @@ def render_stage(image: str = "agar_L35_01.png", stage: str = STAGES[0], thresho
     else:
         outcome = f"not found: {res.reason}" + (" (right: no needle here)" if not t.needle else "")
     ax.set_title(f"{image}, threshold {threshold_kind}: {stage}" + (f"\n{note}" if note else "")
-                 + f"\n{outcome}", fontsize=9)
+                 + f"\n{outcome}", fontsize=11)
     return fig
 
 
