@@ -10,7 +10,8 @@ from matplotlib import font_manager
 ROOT = Path(__file__).resolve().parent.parent
 # the helper modules of notebooks 01-04 and 07 (realtime/tracking are changed on another branch)
 MODULES = ["needleloc/teaching/evaluation.py", "needleloc/teaching/gabor.py",
-           "needleloc/teaching/localization.py", "phantomkit/teaching/__init__.py",
+           "needleloc/teaching/localization.py", "needleloc/teaching/walkthrough.py",
+           "phantomkit/teaching/__init__.py",
            "phantomkit/teaching/acoustics.py", "phantomkit/teaching/phantoms.py"]
 MIN_PT = 11.0
 

@@ -104,15 +104,50 @@ def test_gabor_explorer_reacts():
         assert ex.calls == calls + 1 and ex.last_signature != sig, name
 
 
-def test_check_3_1():
-    assert tg.check_3_1((25.0, 7.84)).ok
-    r = tg.check_3_1((7.84, 25.0))
-    assert not r.ok and "swapped" in r.message
-    r = tg.check_3_1((14.0, 7.84))
-    assert not r.ok and "sigma itself" in r.message
-    assert not tg.check_3_1("x").ok
-    r = tg.check_3_1(None)
-    assert not r.ok and "no answer" in r.message
+def _kernel_by_hand(theta_deg, sigma, lambd, radius):
+    # eqs. (8)-(11) written out here, independent of needleloc.gabor
+    ks = 2 * radius + 1
+    k = np.empty((ks, ks))
+    th = math.radians(theta_deg)
+    for r in range(ks):
+        for c in range(ks):
+            x, y = c - radius, r - radius
+            xp = x * math.cos(th) + y * math.sin(th)
+            yp = -x * math.sin(th) + y * math.cos(th)
+            k[r, c] = math.exp(-(xp * xp + yp * yp) / (2 * sigma * sigma)) * math.sin(2 * math.pi * xp / lambd)
+    return k
+
+
+def test_check_3_1_accepts_a_kernel_written_from_the_equations():
+    r = tg.check_3_1(_kernel_by_hand)
+    assert r.ok and "4 parameter sets" in r.message
+
+
+@pytest.mark.parametrize("slip, words", [
+    (lambda t, s, l, r: _kernel_by_hand(t, s, l, r).T, "transposed"),
+    (lambda t, s, l, r: -_kernel_by_hand(t, s, l, r), "sign is flipped"),
+    (lambda t, s, l, r: _kernel_by_hand(-t, s, l, r), "-theta"),
+    (lambda t, s, l, r: _kernel_by_hand(t, l, s, r), "swapped"),
+    (lambda t, s, l, r: _kernel_by_hand(t, s, 2 * math.pi * l, r), "2 pi is missing"),
+    (lambda t, s, l, r: _kernel_by_hand(t, s, l, r)[1:], "shape"),
+    (lambda t, s, l, r: 1.1 * _kernel_by_hand(t, s, l, r), "differs from Im{g}"),
+    (lambda t, s, l, r: 1 / 0, "ZeroDivisionError"),
+])
+def test_check_3_1_names_the_slip(slip, words):
+    r = tg.check_3_1(slip)
+    assert not r.ok and words in r.message, r.message
+
+
+def test_check_3_1_real_part_and_degrees():
+    def real(t, s, l, r):
+        y, x = np.mgrid[-r:r + 1, -r:r + 1].astype(float)
+        xp = x * np.cos(np.radians(t)) + y * np.sin(np.radians(t))
+        return np.exp(-(x * x + y * y) / (2 * s * s)) * np.cos(2 * np.pi * xp / l)
+
+    assert "real (even) part" in tg.check_3_1(real).message
+    assert "radians" in tg.check_3_1(lambda t, s, l, r: _kernel_by_hand(math.degrees(t), s, l, r)).message
+    assert "no answer" in tg.check_3_1(None).message
+    assert "your function" in tg.check_3_1(3.0).message
 
 
 def test_check_3_2():
@@ -128,12 +163,28 @@ def test_check_3_2():
     assert not tg.check_3_2(None).ok and not tg.check_3_2("abc").ok
 
 
-def test_check_3_3():
-    assert tg.check_3_3("b").ok and tg.check_3_3("(B)").ok
-    for wrong in "acd":
-        r = tg.check_3_3(wrong)
-        assert not r.ok and r.message.startswith(f"({wrong}) is not it:")
-    assert not tg.check_3_3("z").ok and not tg.check_3_3(None).ok
+@pytest.mark.parametrize("theta", [-130, 590])
+def test_check_3_2_same_orientation_outside_the_range(theta):
+    # -130 = 230 - 360: the glitch said "lines at 140 deg, not at the needle's 140 deg"
+    r = tg.check_3_2(theta)
+    assert not r.ok and "same orientation as 230" in r.message and "[90, 270)" in r.message
+    assert "not at the needle's" not in r.message
+
+
+def test_check_3_2_other_wrong_angle_says_where_its_lines_run():
+    r = tg.check_3_2(200)       # lines at 110 deg
+    assert not r.ok and "lines at 110 deg" in r.message and "needle lies at 140 deg" in r.message
+
+
+def test_check_3_3_with_the_measured_values(monkeypatch):
+    # the reference is a measurement with needleloc.evaluate (the solution notebook runs it);
+    # here the checker's logic on given values
+    monkeypatch.setattr(tg, "_tip_rms_mm", {"octave": 0.45, "thesis": 1.37}.get)
+    assert tg.check_3_3((0.45, 1.37)).ok and tg.check_3_3((0.452, 1.36)).ok
+    assert "swapped" in tg.check_3_3((1.37, 0.45)).message
+    assert "pixels" in tg.check_3_3((0.45 / 0.06, 1.37 / 0.06)).message
+    assert not tg.check_3_3((0.3, 1.37)).ok
+    assert "no answer" in tg.check_3_3(None).message and not tg.check_3_3("x").ok
 
 
 # --------------------------------------------------------------------------- notebook 4
@@ -323,27 +374,56 @@ def test_stage_explorer_reacts():
         assert ex.calls == calls + 1 and ex.last_signature != sig, name
 
 
-def test_otsu_by_hand_matches_opencv_and_hand_value():
-    T, sb = tl.otsu_by_hand(tl.EX1_HIST)
-    assert T == 4
-    # T = 4 by hand: w0 = 35/50, mu0 = 52/35, mu1 = 116/15
-    assert sb[4] == pytest.approx(0.7 * 0.3 * (52 / 35 - 116 / 15) ** 2)
-    img = np.repeat(np.arange(10, dtype=np.uint8), tl.EX1_HIST)[None, :].repeat(8, axis=0)
-    assert threshold.otsu_threshold(img) == T
-    with pytest.raises(ValueError):
-        tl.otsu_by_hand([0, 0])
+def _tuned_by_hand(img):
+    # eqs. (21)-(26) written out here from the printed forms, with OpenCV's Otsu only
+    t = threshold.otsu_threshold(img)
+    n = img.size
+    p = np.bincount(img.ravel(), minlength=256) / n
+    H = -sum(v * math.log2(v) for v in p if v > 0)
+    T = int(t)
+    pb, pf = p[:T + 1].sum(), p[T + 1:].sum()
+    Hb = -sum(v / pb * math.log(v / pb) for v in p[:T + 1] if v > 0)
+    Hf = -sum(v / pf * math.log(v / pf) for v in p[T + 1:] if v > 0)
+    w = np.count_nonzero(img >= t) / n
+    return min((H + Hb / Hf - w) * t, 255.0)
 
 
-def test_check_4_1():
-    assert tl.check_4_1(4).ok
-    r = tl.check_4_1(5)
-    assert not r.ok and "first *foreground*" in r.message
-    r = tl.check_4_1(3)
-    assert not r.ok and "mean grey level" in r.message
-    r = tl.check_4_1(1)
-    assert not r.ok and "another T" in r.message
-    assert not tl.check_4_1(4.5).ok and not tl.check_4_1("x").ok
-    assert not tl.check_4_1(None).ok
+def test_ex1_images_cover_clipped_and_unclipped_thresholds():
+    imgs = tl.ex1_images()
+    assert len(imgs) == 6 and all(a.dtype == np.uint8 and a.ndim == 2 for a in imgs)
+    tuned = [_tuned_by_hand(a) for a in imgs]
+    assert sum(t == 255.0 for t in tuned) >= 2 and sum(t < 250.0 for t in tuned) >= 1
+
+
+def test_check_4_1_accepts_the_equations_written_out():
+    r = tl.check_4_1(_tuned_by_hand)
+    assert r.ok and "6 images" in r.message
+
+
+@pytest.mark.parametrize("slip, words", [
+    (lambda im: threshold.otsu_threshold(im), "T_otsu itself"),
+    (lambda im: 255.0, "the library's tuned threshold is"),
+    (lambda im: "x", "ValueError"),
+])
+def test_check_4_1_names_the_slip(slip, words):
+    r = tl.check_4_1(slip)
+    assert not r.ok and words in r.message, r.message
+
+
+def test_check_4_1_unclipped_and_inverted_ratio():
+    def no_clip(im):
+        t = threshold.otsu_threshold(im)
+        H, Hb, Hf = threshold.entropies(im, t)
+        return (H + Hb / Hf - threshold.w_ratio(im, t)) * t
+
+    def inverted(im):
+        t = threshold.otsu_threshold(im)
+        H, Hb, Hf = threshold.entropies(im, t)
+        return min((H + Hf / Hb - threshold.w_ratio(im, t)) * t, 255.0)
+
+    assert "clip it at 255" in tl.check_4_1(no_clip).message
+    assert "Hb / Hf" in tl.check_4_1(inverted).message
+    assert "no answer" in tl.check_4_1(None).message and "your function" in tl.check_4_1(4).message
 
 
 def test_check_4_2():
@@ -359,9 +439,22 @@ def test_check_4_2():
     assert not tl.check_4_2(None).ok and not tl.check_4_2("x").ok
 
 
-def test_check_4_3():
-    assert tl.check_4_3("b").ok
-    for wrong in "acd":
-        r = tl.check_4_3(wrong)
-        assert not r.ok and r.message.startswith(f"({wrong}) is not it:")
-    assert not tl.check_4_3("e").ok and not tl.check_4_3(None).ok
+def test_check_4_2_angle_not_reduced_modulo_180():
+    # the glitch: 220.03 was answered with "a factor 1.57"
+    r = tl.check_4_2(220.03)
+    assert not r.ok and "factor" not in r.message
+    assert "[0, 180)" in r.message and "flipped y" in r.message
+    r = tl.check_4_2(319.97)                                 # the right line, + 180
+    assert not r.ok and "modulo 180" in r.message and "139.97" in r.message
+    r = tl.check_4_2(100.0)
+    assert not r.ok and "factor" not in r.message and "40.0 deg off" in r.message
+
+
+def test_check_4_3_with_the_measured_values(monkeypatch):
+    monkeypatch.setattr(tl, "_angle_rms_deg", {"tuned": 0.33, "otsu": 0.84}.get)
+    assert tl.check_4_3((0.33, 0.84)).ok and tl.check_4_3((0.335, 0.83)).ok
+    assert "tuned threshold gives the better" in tl.check_4_3((0.33, 0.84)).message
+    assert "swapped" in tl.check_4_3((0.84, 0.33)).message
+    assert "radians" in tl.check_4_3((math.radians(0.33), math.radians(0.84))).message
+    assert not tl.check_4_3((0.5, 0.84)).ok
+    assert "no answer" in tl.check_4_3(None).message and not tl.check_4_3(3).ok

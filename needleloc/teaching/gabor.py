@@ -12,7 +12,9 @@ can run it without a kernel:
 * Fig. 8, Gabor against Frangi, the variance map and fixed thresholds
   (:func:`comparison_figure`);
 * the parameter explorer (:func:`render_gabor`, :func:`make_gabor_explorer`);
-* the exercise checkers :func:`check_3_1`, :func:`check_3_2`, :func:`check_3_3`.
+* the exercise checkers :func:`check_3_1` (write Im{g} yourself), :func:`check_3_2`
+  (theta for a needle angle), :func:`check_3_3` (measure the sigma-lambda relation's
+  effect with :func:`needleloc.evaluate.evaluate`).
 
 Conventions (C1 of docs/errata.md): ``x`` = column, ``y`` = row (downward), images
 indexed ``img[y, x]``; needle ``angle_deg = atan2(dy, dx) mod 180``; the Gabor
@@ -33,14 +35,14 @@ from needleloc import compare as _compare
 from needleloc import evaluate as _evaluate
 from needleloc import gabor as _gabor
 from needleloc.io import read_image
-from phantomkit.teaching import Check, Explorer, check_choice, not_answered
+from phantomkit.teaching import Check, Explorer, not_answered
 
 __all__ = [
     "DATA", "SAMPLES", "TRUTH", "PIXEL_MM", "sample_names", "load_sample", "needle_samples",
     "line_contrast", "new_figure", "kernel_figure", "relation_table", "relation_figure", "contrast_table",
     "filter_bank_figure", "orientation_tuning", "tuning_figure", "comparison_figure",
     "render_gabor", "make_gabor_explorer", "check_3_1", "check_3_2", "check_3_3",
-    "EX1_SIGMA_PX", "EX2_ANGLE_DEG",
+    "EX1_CASES", "EX1_IMAGES", "EX2_ANGLE_DEG", "EX3_RELATIONS",
 ]
 
 #: The repository's data folder (found from this file, so notebooks may run from any folder).
@@ -543,10 +545,14 @@ def make_gabor_explorer(image: str = "agar_L35_01.png") -> Explorer:
 
 # --------------------------------------------------------------------------- exercises
 
-#: Exercise 1: the Gaussian width (px) whose wavelength the student computes.
-EX1_SIGMA_PX = 14.0
+#: Exercise 1: the (theta_deg, sigma, lambd, radius) sets on which the student's kernel is compared.
+EX1_CASES = ((90.0, 13.1, 23.3, 20), (125.0, 13.1, 23.3, 20), (230.0, 6.0, 10.0, 12), (157.5, 9.0, 30.0, 15))
+#: Exercise 1: the sample images filtered with the student's kernel (theta from their truth).
+EX1_IMAGES = ("agar_L35_01.png", "water_R140_01.png", "gelatin_L25_01.png")
 #: Exercise 2: the needle angle (deg, conventions C3) for which the student picks theta.
 EX2_ANGLE_DEG = 140.0
+#: Exercise 3: the relations compared with needleloc.evaluate on the sample set.
+EX3_RELATIONS = ("octave", "thesis")
 
 
 def _pair(answer):
@@ -557,43 +563,103 @@ def _pair(answer):
         return None
 
 
-def check_3_1(answer) -> Check:
-    """Exercise 1: ``(lambda_octave, lambda_thesis)`` in px for sigma = 14 px.
+def _kernel_variants(theta_deg, sigma, lambd, radius):
+    """What the usual slips give, name -> (kernel, why)."""
+    ks = 2 * radius + 1
 
-    Reference by hand: octave ``sigma = 0.56 lambda`` -> ``lambda = 14 / 0.56
-    = 25.0`` px; eq. 9 as printed ``lambda = 0.56 sigma = 7.84`` px.
+    def k(th=theta_deg, s=sigma, lam=lambd, part="imag"):
+        return _gabor.gabor_kernel(th, s, lam, ksize=ks, part=part)
+
+    r = radius
+    y, x = np.mgrid[-r:r + 1, -r:r + 1].astype(float)
+    th = float(theta_deg)                          # degrees fed to cos/sin
+    xp = x * np.cos(th) + y * np.sin(th)
+    deg = np.exp(-(x * x + y * y) / (2 * sigma * sigma)) * np.sin(2 * np.pi * xp / lambd)
+    return {
+        "real": (k(part="real"), "that is the real (even) part, cos(2 pi x'/lambda): eq. (12) uses the "
+                                 "imaginary part, sin(2 pi x'/lambda)"),
+        "minus_theta": (k(th=-theta_deg), "that is the kernel at -theta: x' = x cos(theta) + y sin(theta) "
+                                          "with y down (check the sign of the y sin(theta) term)"),
+        "transposed": (k().T, "your kernel is transposed: element [r, c] is g at x = c - radius "
+                              "(column), y = r - radius (row)"),
+        "degrees": (deg, "cos and sin take radians: convert theta with np.radians"),
+        "swapped": (k(s=lambd, lam=sigma), "sigma and lambda are swapped: sigma is the envelope's "
+                                           "width, lambda the carrier's wavelength"),
+        "no_2pi": (k(lam=2 * np.pi * lambd), "the carrier is sin(2 pi x' / lambda): the 2 pi is missing"),
+        "sign": (-k(), "the sign is flipped: Im{g} = +exp(...) sin(2 pi x'/lambda)"),
+    }
+
+
+def _slip_everywhere(my_kernel, name) -> bool:
+    """Whether ``my_kernel`` equals the slip ``name`` on every case of :data:`EX1_CASES`."""
+    try:
+        return all(np.allclose(np.asarray(my_kernel(*c), dtype=float), _kernel_variants(*c)[name][0],
+                               atol=1e-6) for c in EX1_CASES)
+    except Exception:
+        return False
+
+
+def check_3_1(my_kernel) -> Check:
+    """Exercise 1: the student's ``my_kernel(theta_deg, sigma, lambd, radius)`` against the library.
+
+    The function must return Im{g} of eqs. (8)-(11) on the grid ``x, y =
+    -radius..radius`` (element ``[r, c]`` at ``x = c - radius``, ``y = r -
+    radius``), as :func:`needleloc.gabor.gabor_kernel` does with ``ksize = 2
+    radius + 1``. It is compared on :data:`EX1_CASES`; then the sample images
+    :data:`EX1_IMAGES` are filtered with it (a true convolution, as eq. 12)
+    and the shaft contrast compared with the library's
+    :func:`needleloc.gabor.gabor_filter`.
     """
-    if not_answered(answer):
-        return Check(False, "no answer yet: set answer_1 = (lambda_octave, lambda_thesis) in px "
-                            f"for sigma = {EX1_SIGMA_PX:g} px.")
-    pair = _pair(answer)
-    if pair is None:
-        return Check(False, f"give two numbers, (lambda_octave, lambda_thesis), got {answer!r}.")
-    lo, lt = EX1_SIGMA_PX / 0.56, 0.56 * EX1_SIGMA_PX
-    a, b = pair
+    if not_answered(my_kernel):
+        return Check(False, "no answer yet: write my_kernel(theta_deg, sigma, lambd, radius) and "
+                            "set answer_1 = my_kernel.")
+    if not callable(my_kernel):
+        return Check(False, f"answer_1 should be your function (my_kernel, without brackets), got "
+                            f"{type(my_kernel).__name__}.")
+    for theta, sigma, lambd, radius in EX1_CASES:
+        try:
+            got = np.asarray(my_kernel(theta, sigma, lambd, radius), dtype=float)
+        except Exception as e:   # the student's code: say what broke
+            return Check(False, f"my_kernel({theta}, {sigma}, {lambd}, {radius}) raised "
+                                f"{type(e).__name__}: {e}")
+        ks = 2 * radius + 1
+        if got.shape != (ks, ks):
+            return Check(False, f"my_kernel(..., radius={radius}) has shape {got.shape}; expected "
+                                f"({ks}, {ks}): x and y run from -radius to radius.")
+        ref = _gabor.gabor_kernel(theta, sigma, lambd, ksize=ks)
+        if np.allclose(got, ref, atol=1e-6):
+            continue
+        # the slips this kernel matches; those that match on every parameter set first
+        # (at theta = 90 a flipped sign and -theta give the same kernel)
+        hits = [(n, why) for n, (alt, why) in _kernel_variants(theta, sigma, lambd, radius).items()
+                if np.allclose(got, alt, atol=1e-6)]
+        for n, why in sorted(hits, key=lambda h: not _slip_everywhere(my_kernel, h[0])):
+            return Check(False, f"theta = {theta:g}, sigma = {sigma:g}, lambda = {lambd:g}: {why}.")
+        worst = float(np.abs(got - ref).max())
+        return Check(False, f"theta = {theta:g}, sigma = {sigma:g}, lambda = {lambd:g}: your kernel "
+                            f"differs from Im{{g}} by up to {worst:.3g} (the kernel's largest value is "
+                            f"{float(np.abs(ref).max()):.3g}); compare the two with show_kernel.")
+    import cv2
 
-    def near(x, y):
-        return abs(x - y) <= 0.01 * abs(y)
-
-    if near(a, lo) and near(b, lt):
-        return Check(True, f"octave lambda = {lo:.2f} px (sigma = 0.56 lambda), printed eq. 9 "
-                           f"lambda = {lt:.2f} px: the printed form packs {EX1_SIGMA_PX / lt:.2f} "
-                           f"periods into one sigma instead of 0.56, a narrow-band texture filter.")
-    if near(a, lt) and near(b, lo):
-        return Check(False, "the two are swapped: the one-octave relation is sigma = 0.56 lambda, "
-                            "so lambda = sigma / 0.56 (the larger one); lambda = 0.56 sigma is eq. 9 "
-                            "as printed (errata E7).")
-    msgs = []
-    for x, ref, what, hint in ((a, lo, "lambda_octave", "octave: sigma = 0.56 lambda -> lambda = sigma / 0.56"),
-                               (b, lt, "lambda_thesis", "eq. 9 as printed: lambda = 0.56 sigma")):
-        if not near(x, ref):
-            extra = ""
-            if near(x, EX1_SIGMA_PX):
-                extra = " (that is sigma itself)"
-            elif near(x, EX1_SIGMA_PX * 0.56 if ref == lo else EX1_SIGMA_PX / 0.56):
-                extra = " (that is the other relation)"
-            msgs.append(f"{what} = {x:.4g} px is not right{extra}: {hint} = {ref:.2f} px")
-    return Check(False, "; ".join(msgs) + ".")
+    lines = []
+    for name in EX1_IMAGES:
+        img, t = load_sample(name)
+        theta = float(_gabor.theta_from_angle(t.angle_deg))
+        sigma, lambd = _gabor.default_gabor_params(PIXEL_MM)
+        k = np.asarray(my_kernel(theta, sigma, lambd, int(math.ceil(3 * sigma))), dtype=np.float32)
+        mine = cv2.filter2D(img.astype(np.float32), cv2.CV_32F, np.ascontiguousarray(k[::-1, ::-1]),
+                            borderType=cv2.BORDER_REFLECT)
+        ref = _gabor.gabor_filter(img, theta, sigma, lambd)
+        c_mine = line_contrast(mine, t.entry, t.tip, lambd)
+        c_ref = line_contrast(ref, t.entry, t.tip, lambd)
+        if abs(c_mine - c_ref) > 1e-3 * max(1.0, abs(c_ref)):
+            return Check(False, f"on {name} your kernel gives a shaft contrast {c_mine:.3f}, the "
+                                f"library {c_ref:.3f}.")
+        lines.append(f"{name} {c_mine:.1f}")
+    return Check(True, f"your kernel equals Im{{g}} on all {len(EX1_CASES)} parameter sets, and "
+                       f"filtering with it gives the library's shaft contrast ({', '.join(lines)}). "
+                       "Eq. (12) is a convolution: the kernel is flipped before cv2.filter2D, which "
+                       "correlates.")
 
 
 def check_3_2(answer) -> Check:
@@ -615,8 +681,12 @@ def check_3_2(answer) -> Check:
     if abs(a - ref) <= 0.5:
         return Check(True, f"theta = {ref:.0f} deg: Im{{g}} varies along x' (direction theta), so its "
                            f"stripes, and the lines it enhances, run along theta - 90 = {ang:.0f} deg.")
-    if abs(a - 2 * math.pi * ref / 360) <= 0.01 or abs(a - math.radians(ref)) <= 0.01:
+    if abs(a - math.radians(ref)) <= 0.01:
         return Check(False, "that looks like radians: give theta in degrees.")
+    if abs((a - ref + 180.0) % 360.0 - 180.0) <= 0.5:
+        return Check(False, f"theta = {a:g} deg is the same orientation as {ref:.0f} deg (they differ "
+                            f"by a multiple of 360), so it enhances the needle; give it in the "
+                            f"toolkit's range [90, 270): {ref:.0f}.")
     if abs(((a - ref) % 360.0) - 180.0) <= 0.5:
         return Check(False, f"theta = {a:g} is theta + 180: the same stripes but Im{{g}} changes sign "
                             "(it is odd), so the needle comes out negative and the positive lobe moves "
@@ -633,34 +703,47 @@ def check_3_2(answer) -> Check:
     if abs(a - (180.0 - ang + 90.0)) <= 0.5 or abs(a - (180.0 - ang)) <= 0.5:
         return Check(False, f"you mirrored the angle (y up): in image coordinates rows grow downward and "
                             f"the needle's angle_deg = {ang:.0f} deg is already atan2(dy, dx) mod 180.")
-    return Check(False, f"theta = {a:g} deg enhances lines at {(a - 90) % 180:.0f} deg, not at the "
-                        f"needle's {ang:.0f} deg (stripes of Im{{g}} run along theta - 90).")
+    return Check(False, f"theta = {a:g} deg enhances lines at {(a - 90) % 180:.0f} deg; the needle lies at "
+                        f"{ang:.0f} deg (the stripes of Im{{g}} run along theta - 90).")
 
 
-EX3_CHOICES = {
-    "a": "The thesis kernel is not normalised, so its response is smaller.",
-    "b": "With sigma = lambda / 0.56 the envelope holds about ten carrier stripes: the kernel "
-         "is a narrow-band grating detector that also responds to speckle texture of that "
-         "spatial period (and to parallel reverberation copies), so the background rises, "
-         "while the shaft is one bright line that fills a single half-period.",
-    "c": "The thesis relation changes the orientation theta of the kernel.",
-    "d": "A kernel that long averages along the needle too much, so a straight needle is blurred away.",
-}
+@functools.lru_cache(maxsize=4)
+def _tip_rms_mm(relation: str) -> float:
+    from needleloc.locate import locate
+    from needleloc.settings import GaborSettings, LocalizerSettings
+
+    settings = LocalizerSettings(gabor=GaborSettings(relation=relation))
+    rep = _evaluate.evaluate(_truth_set(), locate_fn=lambda im, **kw: locate(im, settings=settings, **kw))
+    return float(rep.metrics()["tip_rms_mm"])
 
 
 def check_3_3(answer) -> Check:
-    """Exercise 3 (multiple choice, one letter): why eq. 9 as printed gives a lower shaft contrast."""
-    why = {
-        "a": "the contrast is (line mean - median) / spread of the same response, a ratio, so "
-             "any scale factor of the kernel cancels out.",
-        "c": "both kernels were built with the same theta = angle_deg + 90; the relation only ties "
-             "sigma to lambda.",
-        "d": "averaging along a straight needle helps (the shaft is straight over hundreds of px "
-             "and adds up coherently); what hurts is the envelope's width across the needle, which lets "
-             "many stripes respond to texture beside it.",
-    }
-    right = ("one octave of bandwidth (sigma = 0.56 lambda) gives about one positive and "
-             "two negative lobes across the line: a line detector, not a texture detector. "
-             "The right panel of the relation figure shows the thesis kernel's stripes "
-             "replicating the needle on parallel lines.")
-    return check_choice(answer, "b", why, right, name="answer_3")
+    """Exercise 3: RMS tip error (mm) on the sample set, ``(octave, thesis)`` relation.
+
+    The reference is measured here the same way: :func:`needleloc.evaluate.evaluate`
+    on ``data/samples/truth.json`` with ``LocalizerSettings(gabor=GaborSettings(relation=...))``.
+    """
+    if not_answered(answer):
+        return Check(False, "no answer yet: set answer_3 = (tip_rms_octave, tip_rms_thesis) in mm.")
+    pair = _pair(answer)
+    if pair is None:
+        return Check(False, f"give two numbers, (tip_rms_octave, tip_rms_thesis) in mm, got {answer!r}.")
+    ro, rt = (_tip_rms_mm(r) for r in EX3_RELATIONS)
+    a, b = pair
+
+    def near(x, y):
+        return abs(x - y) <= max(0.01, 0.02 * abs(y))
+
+    if near(a, ro) and near(b, rt):
+        return Check(True, f"octave {ro:.2f} mm, thesis {rt:.2f} mm: with eq. (9) as printed the "
+                           f"kernel is {rt / ro:.1f} times worse at the tip. Its envelope holds many "
+                           "stripes, so the response runs on past the shaft's end and along speckle, "
+                           "and the tip stage stops in the wrong place.")
+    if near(a, rt) and near(b, ro):
+        return Check(False, "the two are swapped: the first number is the octave relation (the default).")
+    if near(a, ro / PIXEL_MM) or near(b, rt / PIXEL_MM):
+        return Check(False, "those look like pixels: the report's tip_rms_mm is in mm "
+                            f"({PIXEL_MM} mm per px).")
+    return Check(False, f"({a:.3g}, {b:.3g}) mm is not what evaluate reports: run "
+                        "evaluate(truth, locate_fn=...) once per relation and read "
+                        "report.metrics()['tip_rms_mm'].")

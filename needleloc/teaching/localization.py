@@ -21,8 +21,10 @@ Figures (each reproduces one of the source where it says so):
 * the result on every sample against the truth: :func:`evaluation`,
   :func:`overlay_grid`;
 * the stage explorer (:func:`render_stage`, :func:`make_stage_explorer`);
-* exercise checkers :func:`check_4_1` (Otsu by hand), :func:`check_4_2` (angle
-  of a line in image coordinates), :func:`check_4_3` (a failure case).
+* exercise checkers :func:`check_4_1` (write the entropy-tuned threshold of
+  eqs. 21-26), :func:`check_4_2` (angle of a line in image coordinates),
+  :func:`check_4_3` (measure the threshold's effect with
+  :func:`needleloc.evaluate.evaluate`).
 
 The localizer filters and thresholds a *strip* along its chosen candidate,
 not the whole frame. Where a figure shows a whole-frame image as the source
@@ -58,7 +60,7 @@ from needleloc.overlay import draw_overlay
 from needleloc.settings import DEFAULT_SETTINGS, LocalizerSettings
 from needleloc.teaching.gabor import (PIXEL_MM, SAMPLES, TRUTH, _display, load_sample,
                                       new_figure, sample_names)
-from phantomkit.teaching import Check, Explorer, check_choice, check_number, not_answered
+from phantomkit.teaching import Check, Explorer, not_answered
 
 __all__ = [
     "localize", "settings_for", "quadrant", "WholeFrame", "whole_frame", "band_medians",
@@ -66,8 +68,8 @@ __all__ = [
     "binarization_figure", "entropy_table", "entropy_figure", "roi_figure", "tip_geometry",
     "tip_point", "tip_binary_at", "tip_steps_figure", "tip_error_table", "tip_map_image", "tip_map_3d",
     "tip_map_3d_figure", "evaluation", "overlay_grid",
-    "failure_figure", "STAGES", "render_stage", "make_stage_explorer", "otsu_by_hand",
-    "EX1_HIST", "EX2_ENTRY", "EX2_TIP", "EX3_CHOICES", "check_4_1", "check_4_2", "check_4_3",
+    "failure_figure", "STAGES", "render_stage", "make_stage_explorer", "ex1_images",
+    "EX1_IMAGES", "EX2_ENTRY", "EX2_TIP", "EX3_KINDS", "check_4_1", "check_4_2", "check_4_3",
 ]
 
 THRESHOLD_KINDS = ("tuned", "otsu", "mean")
@@ -1103,82 +1105,97 @@ def make_stage_explorer(image: str = "agar_L35_01.png") -> Explorer:
 
 # --------------------------------------------------------------------------- exercises
 
-#: Exercise 1: a histogram h(i) of grey levels i = 0..9 (50 pixels).
-EX1_HIST = (6, 14, 9, 4, 2, 1, 1, 3, 6, 4)
+#: Exercise 1: the sample images whose band medians (the axis stage's histogram) test the student's threshold.
+EX1_IMAGES = ("agar_L35_01.png", "gelatin_L40_01.png", "water_ethanol_L30_01.png", "agar_gelatin_L28_01.png")
 #: Exercise 2: a needle's entry and tip, (x, y) px, y down.
 EX2_ENTRY = (600.0, 40.0)
 EX2_TIP = (300.0, 292.0)
+#: Exercise 3: the axis stage's threshold kinds compared with needleloc.evaluate on the sample set.
+EX3_KINDS = ("tuned", "otsu")
 
 
-def otsu_by_hand(hist):
-    """Otsu's threshold of a histogram, straight from the definition (no OpenCV).
+@functools.lru_cache(maxsize=1)
+def ex1_images() -> tuple:
+    """The uint8 test images of exercise 1: band medians of :data:`EX1_IMAGES` and two dim images.
 
-    For every T the classes are ``i <= T`` (background) and ``i > T``
-    (foreground, the toolkit's convention); the between-class variance
-    ``sigma_B^2(T) = w0 w1 (mu0 - mu1)^2`` is computed with the class weights
-    ``w`` and means ``mu``; T is its first maximiser.
-
-    Parameters
-    ----------
-    hist : sequence of non-negative numbers
-        ``h(i)`` for ``i = 0 .. L-1``.
-
-    Returns
-    -------
-    (T, sigma_b2) : int and the list of ``sigma_B^2`` for ``T = 0 .. L-2``.
+    The band medians are what the axis stage computes eqs. (21)-(26) from
+    (:func:`band_medians`); on most of them ``alpha T_otsu`` exceeds 255 and the
+    tuned threshold is clipped (errata E12). The two dim images (a seeded
+    gamma-distributed texture with a bright stripe, grey levels below 100)
+    have a tuned threshold below 255.
     """
-    h = [float(v) for v in hist]
-    if len(h) < 2 or any(v < 0 or not math.isfinite(v) for v in h) or sum(h) <= 0:
-        raise ValueError("hist must have at least 2 non-negative finite counts with a positive sum")
-    n = sum(h)
-    p = [v / n for v in h]
     out = []
-    for T in range(len(h) - 1):
-        w0 = sum(p[:T + 1])
-        w1 = 1.0 - w0
-        if w0 <= 0 or w1 <= 1e-15:
-            out.append(0.0)
-            continue
-        m0 = sum(i * p[i] for i in range(T + 1)) / w0
-        m1 = sum(i * p[i] for i in range(T + 1, len(h))) / w1
-        out.append(w0 * w1 * (m0 - m1) ** 2)
-    best = max(out)
-    return out.index(best), out
+    for nm in EX1_IMAGES:
+        gab = localize(nm).intermediates.gabor
+        out.append(np.ascontiguousarray(band_medians(gab)))
+    rng = np.random.default_rng(12)
+    for scale in (6.0, 9.0):
+        a = np.clip(rng.gamma(2.0, scale, size=(60, 200)), 0, 90)
+        a[28:32] += 60
+        out.append(np.clip(a, 0, 255).astype(np.uint8))
+    return tuple(out)
 
 
-def check_4_1(answer) -> Check:
-    """Exercise 1: Otsu's threshold T of :data:`EX1_HIST` (foreground ``i > T``).
+def _tuned_slips(img) -> dict:
+    """What the usual slips of eqs. (21)-(26) give on ``img``, name -> (T, why)."""
+    h = _thr.histogram(img)
+    t = _thr.otsu_threshold(img)
+    H, Hb, Hf = _thr.entropies(h, t)
+    w = _thr.w_ratio(h, t)
+    w_gt = float(h[int(np.floor(t)) + 1:].sum() / h.sum())
+    p = h[h > 0] / h.sum()
+    H_nats = float(-(p * np.log(p)).sum())
+    r = Hb / Hf if Hf > 0 else 0.0
+    r_inv = Hf / Hb if Hb > 0 else 0.0
+    return {
+        "no_clip": ((H + r - w) * t, "alpha T_otsu is above the largest grey level here: clip it at 255 "
+                                      "(errata E12; then nothing is white)"),
+        "H_nats": (min((H_nats + r - w) * t, 255.0), "H of eq. (21) is in bits (log2); Hb and Hf of "
+                                                     "eqs. (22)-(23) in nats (ln), as printed"),
+        "inverted": (min((H + r_inv - w) * t, 255.0), "eq. (25) has Hb / Hf (background over foreground), "
+                                                      "not Hf / Hb"),
+        "w_strict": (min((H + r - w_gt) * t, 255.0), "W_ratio of eq. (24) counts the pixels with "
+                                                     "I >= T_otsu (not I > T_otsu)"),
+        "no_w": (min((H + r) * t, 255.0), "eq. (25) subtracts W_ratio: alpha = H + Hb/Hf - W_ratio"),
+        "otsu": (t, "that is T_otsu itself: eq. (26) multiplies it by alpha"),
+        "mean": (0.5 * (t + min((H + r - w) * t, 255.0)), "that is the mean of Otsu's and the tuned "
+                                                            "threshold (the tip stage's), not eq. (26)"),
+    }
 
-    Reference: :func:`otsu_by_hand` (the definition, no OpenCV): T = 4.
+
+def check_4_1(my_tuned_threshold) -> Check:
+    """Exercise 1: the student's ``my_tuned_threshold(img)`` (eqs. 21-26) against the library.
+
+    Compared with :func:`needleloc.threshold.tuned_threshold` on the images
+    of :func:`ex1_images` (within 0.5 grey level); the usual slips are named.
     """
-    if not_answered(answer):
-        return Check(False, "no answer yet: set answer_1 to Otsu's threshold T (a grey level, "
-                            "foreground is i > T).")
-    try:
-        a = float(answer)
-    except (TypeError, ValueError):
-        return Check(False, f"T should be a grey level (a number), got {answer!r}.")
-    T, sb = otsu_by_hand(EX1_HIST)
-    levels = range(len(EX1_HIST))
-    mean = sum(i * h for i, h in zip(levels, EX1_HIST)) / sum(EX1_HIST)
-    if a == T:
-        return Check(True, f"T = {T}: sigma_B^2 = {sb[T]:.3f} is the largest (next: {sb[T + 1]:.3f} at "
-                           f"T = {T + 1}, {sb[T - 1]:.3f} at T = {T - 1}).")
-    if not float(a).is_integer():
-        return Check(False, f"T is a grey level, an integer 0..{len(EX1_HIST) - 2} (the last background "
-                            f"level); got {a:g}.")
-    a = int(a)
-    if a == T + 1:
-        return Check(False, f"{a} is the first *foreground* level; the toolkit's T is the last background "
-                            f"level (foreground i > T), so T = {T}. (sigma_B^2 at {a} is {sb[a]:.3f}, "
-                            f"just below {sb[T]:.3f}: check your arithmetic there too.)")
-    if a == round(mean) or a == math.floor(mean):
-        return Check(False, f"{a} is the mean grey level ({mean:.2f}) rounded: Otsu maximises the "
-                            "between-class variance w0 w1 (mu0 - mu1)^2, it is not the mean.")
-    if 0 <= a < len(sb):
-        return Check(False, f"at T = {a}, sigma_B^2 = w0 w1 (mu0 - mu1)^2 = {sb[a]:.3f}, but another T "
-                            "gives more; compute it for every T from 0 to 8.")
-    return Check(False, f"T must lie in 0..{len(sb) - 1} (foreground i > T must not be empty).")
+    if not_answered(my_tuned_threshold):
+        return Check(False, "no answer yet: write my_tuned_threshold(img) and set "
+                            "answer_1 = my_tuned_threshold.")
+    if not callable(my_tuned_threshold):
+        return Check(False, "answer_1 should be your function (my_tuned_threshold, without brackets), "
+                            f"got {type(my_tuned_threshold).__name__}.")
+    imgs = ex1_images()
+    names = list(EX1_IMAGES) + [f"dim test image {k + 1}" for k in range(len(imgs) - len(EX1_IMAGES))]
+    got_all = []
+    for name, img in zip(names, imgs):
+        try:
+            got = float(my_tuned_threshold(img.copy()))
+        except Exception as e:   # the student's code: say what broke
+            return Check(False, f"my_tuned_threshold on {name} raised {type(e).__name__}: {e}")
+        ref = _thr.tuned_threshold(img)
+        if abs(got - ref) <= 0.5:
+            got_all.append(f"{got:.1f}")
+            continue
+        for value, why in _tuned_slips(img).values():
+            if abs(got - value) <= 0.5 and abs(value - ref) > 0.5:
+                return Check(False, f"on {name}: T = {got:.2f}; {why}. Expected {ref:.2f}.")
+        return Check(False, f"on {name}: T = {got:.2f}, the library's tuned threshold is {ref:.2f} "
+                            f"(T_otsu = {_thr.otsu_threshold(img):.0f}); compute H, Hb, Hf and W_ratio "
+                            "separately and compare them with threshold.entropies and threshold.w_ratio.")
+    return Check(True, f"your threshold equals eq. (26) on all {len(imgs)} images ({', '.join(got_all)}): "
+                       "255 on the band medians (alpha T_otsu is clipped there, errata E12, so the axis "
+                       "stage falls back to the mean threshold), below 255 on the dim ones.")
 
 
 def check_4_2(answer) -> Check:
@@ -1214,31 +1231,57 @@ def check_4_2(answer) -> Check:
     for value, why in cand.values():
         if abs(a - value) <= tol:
             return Check(False, f"{a:g}: {why}; the angle is {ref:.2f} deg.")
-    return check_number(a, ref, abs_tol=tol, what="the needle angle", unit="deg",
-                        hint="dx = x_tip - x_entry, dy = y_tip - y_entry (y down), angle = atan2(dy, dx) mod 180.")
+    if not 0.0 <= a < 180.0:
+        red = a % 180.0
+        if abs(red - ref) <= tol:
+            return Check(False, f"{a:g} deg is the right line, but not reduced: a line's angle is taken "
+                                f"modulo 180 (lines have no direction), {a:g} mod 180 = {ref:.2f} deg.")
+        for value, why in cand.values():
+            if abs(red - value % 180.0) <= tol:
+                return Check(False, f"{a:g} deg is not in [0, 180) (take it modulo 180), and then "
+                                    f"{why}; the angle is {ref:.2f} deg.")
+        return Check(False, f"{a:g} deg is not in [0, 180): the angle of a line is atan2(dy, dx) "
+                            "modulo 180.")
+    return Check(False, f"{a:g} deg is not the angle of this line ({abs(a - ref):.1f} deg off). "
+                        "dx = x_tip - x_entry, dy = y_tip - y_entry (y down), angle = atan2(dy, dx) mod 180.")
 
 
-EX3_CHOICES = {
-    "a": "The entropy-tuned threshold was clipped at 255, so the binary image was empty.",
-    "b": "The initial orientation alpha = 135 deg enhances lines at 45 deg; the needle at 8 deg is "
-         "37 deg away, outside the filter's orientation tuning, so at alpha it hardly responds and "
-         "the first RANSAC line follows speckle; eq. (13) then starts from a wrong slope.",
-    "c": "Eq. (13) as printed is wrong for needles entering on the left.",
-    "d": "RANSAC is random and the seed was unlucky; another seed would find the needle.",
-}
+@functools.lru_cache(maxsize=4)
+def _angle_rms_deg(kind: str) -> float:
+    settings = settings_for(kind)
+    truth = _evaluate.load_truth(TRUTH)
+    rep = _evaluate.evaluate(truth, locate_fn=lambda im, **kw: locate(im, settings=settings, **kw))
+    return float(rep.metrics()["angle_rms_deg"])
 
 
 def check_4_3(answer) -> Check:
-    """Exercise 3 (multiple choice, one letter): why the quadrant method fails on agar_L08_01.png."""
-    why = {
-        "a": "the tuned threshold is clipped only when alpha x T_otsu > 255; at alpha = 135 it is about "
-             "221 here, and the binary image at alpha is not empty: RANSAC fitted a line in it (left panel).",
-        "c": "for alpha = 135 (left entry) the printed eq. (13) is right, theta = 90 + atan m; it is "
-             "wrong for alpha = 225 (errata E8).",
-        "d": "the localizer seeds RANSAC (rng=0) and draws hundreds of hypotheses; the line it fits "
-             "is the dominant structure of the binary image at alpha, and the needle is not in it.",
-    }
-    right = ("the quadrant method assumes the needle within ~20 deg of 45 or 135 deg. The "
-             "localizer's candidate search looks at every orientation (a ridge filter bank and "
-             "line candidates scored by their evidence) and finds the 8 deg needle.")
-    return check_choice(answer, "b", why, right, name="answer_3")
+    """Exercise 3: RMS angle error (deg) on the sample set with the axis threshold ``(tuned, otsu)``.
+
+    The reference is measured here the same way: :func:`needleloc.evaluate.evaluate`
+    on ``data/samples/truth.json`` with ``settings_for(kind)`` (the default
+    settings with the axis stage's threshold ``kind`` tried first).
+    """
+    if not_answered(answer):
+        return Check(False, "no answer yet: set answer_3 = (angle_rms_tuned, angle_rms_otsu) in deg.")
+    try:
+        a, b = (float(v) for v in answer)
+    except (TypeError, ValueError):
+        return Check(False, f"give two numbers, (angle_rms_tuned, angle_rms_otsu) in deg, got {answer!r}.")
+    rt, ro = (_angle_rms_deg(k) for k in EX3_KINDS)
+
+    def near(x, y):
+        return abs(x - y) <= max(0.01, 0.02 * abs(y))
+
+    if near(a, rt) and near(b, ro):
+        better = "tuned" if rt < ro else "otsu"
+        return Check(True, f"tuned {rt:.2f} deg, Otsu {ro:.2f} deg: the {better} threshold gives the better "
+                           "angles. Otsu keeps much of the speckle texture beside the shaft; the fallback of "
+                           "the (clipped) tuned threshold, the mean of both, keeps less of it, so RANSAC fits "
+                           "the shaft's own pixels.")
+    if near(a, ro) and near(b, rt):
+        return Check(False, "the two are swapped: the first number is the tuned threshold (the default).")
+    if near(a, math.radians(rt)) or near(b, math.radians(ro)):
+        return Check(False, "those look like radians: the report's angle_rms_deg is in degrees.")
+    return Check(False, f"({a:.3g}, {b:.3g}) deg is not what evaluate reports: run "
+                        "evaluate(truth, locate_fn=...) once per threshold kind and read "
+                        "report.metrics()['angle_rms_deg'].")
