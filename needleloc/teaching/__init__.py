@@ -2,6 +2,7 @@
 
 ``needleloc.teaching.gabor``          notebook 3 (the Gabor filter)
 ``needleloc.teaching.localization``   notebook 4 (localization step by step)
+``needleloc.teaching.walkthrough``    thin plotting helpers of the step-by-step cells of notebooks 3 and 4
 ``needleloc.teaching.tracking``       notebook 5 (sequences and tracking)
 ``needleloc.teaching.realtime``       notebook 6 (real time)
 ``needleloc.teaching.evaluation``     notebook 7 (evaluation)
