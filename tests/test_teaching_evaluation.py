@@ -13,7 +13,7 @@ from needleloc.teaching import evaluation as ev  # noqa: E402
 
 # ----------------------------------------------------------------------------- the source's figures
 def test_source_figures_are_the_thesis_numbers():
-    # typed from the thesis, chapter VI / SPEC section 3
+    # typed from the thesis, chapter VI / reference figures in docs/errata.md
     s = ev.SOURCE
     assert (s["angle_rms_deg"], s["angle_n_images"]) == (2.29, 54)
     assert (s["tip_rms_mm"], s["tip_n_images"]) == (1.17, 38)
@@ -78,7 +78,8 @@ def test_error_and_overlay_figures():
     fig = ev.overlay_figure(names, title="worst")
     shown = [ax for ax in fig.get_axes() if ax.get_images()]
     assert len(shown) == 2 and names[0] in shown[0].get_title()
-    assert shown[0].get_images()[0].get_array().shape == (240, 320, 3)
+    h, w, c = shown[0].get_images()[0].get_array().shape   # the 640 x 480 frame and its caption below
+    assert w == 640 and h > 480 and c == 3
     with pytest.raises(ValueError):
         ev.overlay_figure(["nope.png"])
     with pytest.raises(ValueError):
@@ -229,7 +230,7 @@ def test_check_07_1():
 
 
 def test_check_07_2():
-    # (35.01 - 13.28) / 35.01 = 62.07 % (by hand; SPEC 2.11)
+    # (35.01 - 13.28) / 35.01 = 62.07 % (by hand; errata E11)
     assert ev.check_07_2(62.07).ok and ev.check_07_2(62).ok
     c = ev.check_07_2(56)
     assert not c.ok and "1.75T" in c.message

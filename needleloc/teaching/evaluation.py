@@ -19,11 +19,11 @@ here, so that the tests can run it without a kernel:
 * the widget :func:`make_stress_explorer` (callback :func:`render_stress`);
 * exercise checkers :func:`check_07_1`, :func:`check_07_2`, :func:`check_07_3`.
 
-The source's figures (thesis chapter VI, SPEC section 3) are in
+The source's figures (thesis chapter VI; reference figures in docs/errata.md) are in
 :data:`SOURCE`; they are typed in from the thesis here, not taken from the
 package, so that the comparison does not check the package against itself.
 
-Coordinates: SPEC section 1 (x = column, y = row down, px); mm = px x
+Coordinates: conventions C1 (x = column, y = row down, px); mm = px x
 :data:`PIXEL_MM` (0.06 mm/px for the bundled data).
 """
 
@@ -54,7 +54,7 @@ SEQUENCE = DATA / "sequence"
 #: Pixel spacing of the bundled images (mm per px).
 PIXEL_MM = 0.06
 
-#: The source's figures (thesis chapter VI; SPEC section 3). Accuracy is against an
+#: The source's figures (thesis chapter VI; reference figures in docs/errata.md). Accuracy is against an
 #: OptiTrack optical tracker that is itself accurate to 1 mm / 1 deg.
 SOURCE = {
     "angle_rms_deg": 2.29, "angle_n_images": 54,
@@ -293,7 +293,6 @@ def error_figure(run: SampleRun | None = None):
 
 def overlay_figure(names, run: SampleRun | None = None, *, title: str = ""):
     """Overlays (detected axis green, tip red, ROI amber, truth magenta) of sample images."""
-    import cv2
     from needleloc.io import read_image
     from needleloc.overlay import draw_overlay
 
@@ -313,14 +312,14 @@ def overlay_figure(names, run: SampleRun | None = None, *, title: str = ""):
             raise ValueError(f"unknown image {name!r}")
         t = by[name]
         img = read_image(t.path)
-        ov = draw_overlay(img, run.results.get(name), truth=t if t.needle else None)
-        ov = cv2.resize(ov, (ov.shape[1] // 2, ov.shape[0] // 2), interpolation=cv2.INTER_AREA)
+        # full resolution: the caption band below the frame stays readable
+        ov = draw_overlay(img, run.results.get(name), truth=t, pixel_mm=run.report.pixel_mm)
         ax.imshow(_bgr_to_rgb(ov))
         r = rows[name]
         txt = name
         if r.tip_error_mm is not None:
             txt += f"\nangle err {r.angle_error_deg:.2f} deg, tip err {r.tip_error_mm:.2f} mm"
-        ax.set_title(txt, fontsize=8)
+        ax.set_title(txt, fontsize=11)
         ax.set_axis_off()
     for ax in axes[n:]:
         ax.set_axis_off()
@@ -520,14 +519,17 @@ def stress_figure(sweeps):
 def _overlay_rgb(s, r, scale=2):
     import cv2
 
-    from needleloc.overlay import draw_overlay
+    from needleloc.overlay import caption_band, draw_overlay
 
     t = s.truth
-    truth = {"entry": t.entry, "tip": t.tip} if t.has_needle else None
-    ov = draw_overlay(s.image, r, truth=truth)
+    truth = ({"entry": t.entry, "tip": t.tip, "angle_deg": t.angle_deg} if t.has_needle
+             else {"needle": False})
+    ov = draw_overlay(s.image, r, truth=truth, legend=False)
     if scale > 1:
         ov = cv2.resize(ov, (ov.shape[1] // scale, ov.shape[0] // scale), interpolation=cv2.INTER_AREA)
-    return _bgr_to_rgb(ov)
+    # the caption is written at the size shown, so that it stays readable
+    band = caption_band(r, truth, width=ov.shape[1])   # mm from the result's pixel_mm
+    return _bgr_to_rgb(np.vstack([ov, band]))
 
 
 def _case_title(s, err):
@@ -551,7 +553,7 @@ def stress_overlays(cases):
     for ax, (label, kw) in zip(axes, cases):
         s, r, err = stress_case(**kw)
         ax.imshow(_overlay_rgb(s, r))
-        ax.set_title(f"{label}\n{_case_title(s, err)}", fontsize=8)
+        ax.set_title(f"{label}\n{_case_title(s, err)}", fontsize=11)
         ax.set_axis_off()
     for ax in axes[len(cases):]:
         ax.set_axis_off()
@@ -572,7 +574,7 @@ def render_stress(contrast: float = 3.0, angle_deg: float = 40.0, shaft_mm: floa
     ax = fig.subplots()
     ax.imshow(_overlay_rgb(s, r))
     ax.set_title(f"contrast {contrast:.2f}x, {angle_deg:.0f} deg, shaft {shaft_mm:.0f} mm, seed {seed}\n"
-                 + _case_title(s, err), fontsize=9)
+                 + _case_title(s, err), fontsize=11)
     ax.set_axis_off()
     return fig
 
@@ -680,7 +682,7 @@ def filter_figure(image_name: str = "agar_R130_01.png"):
         ax.imshow(o[::2, ::2], cmap="gray")
         ax.plot([tr.entry[0] / 2, tr.tip[0] / 2], [tr.entry[1] / 2, tr.tip[1] / 2], "m:", lw=1)
         ax.set_title(f"({letter}) {name}\nAUC {tab.loc[name, 'auc']:.2f}, "
-                     f"rest as bright as the shaft {100 * tab.loc[name, 'bright_off']:.0f} %", fontsize=8)
+                     f"rest as bright as the shaft {100 * tab.loc[name, 'bright_off']:.0f} %", fontsize=11)
         ax.set_axis_off()
     fig.suptitle(f"Reproduces Fig. 8 of the source on {image_name} (truth dotted), with a number per panel")
     return fig
@@ -715,7 +717,7 @@ def check_07_1(answer) -> Check:
 
 
 def check_07_2(answer) -> Check:
-    """Exercise 2: the time cut (%) of the measured 35.01 -> 13.28 ms (SPEC 2.11: 62 %, not 56 %)."""
+    """Exercise 2: the time cut (%) of the measured 35.01 -> 13.28 ms (errata E11: 62 %, not 56 %)."""
     if not_answered(answer):
         return Check(False, "no answer yet: set answer_2 to the cut in processing time, in percent.")
     try:
@@ -726,7 +728,7 @@ def check_07_2(answer) -> Check:
     expected = 100.0 * (seq - pipe) / seq
     if abs(a - 56.0) < 0.6 or abs(a - 56.25) < 0.1:
         return Check(False, "56 % is the source's figure, but it is the cut of the ideal schema "
-                            "(4 frames in 1.75T instead of 4T), not of the measured times (SPEC 2.11).")
+                            "(4 frames in 1.75T instead of 4T), not of the measured times (errata E11).")
     if abs(a - expected / 100.0) < 0.005:
         return Check(False, f"{a:g} is a fraction: give it in percent.")
     if abs(a - seq / pipe) < 0.02:
