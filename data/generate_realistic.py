@@ -1996,7 +1996,8 @@ def main(argv=None) -> int:
         if args.jobs <= 1:
             for s in todo:
                 rec = render(set_name, s, out_dir)
-                records[rec["image"]] = rec
+                # another run may have added images to the set meanwhile: keep its records
+                records = {**records, **load_records(set_name, out_dir), rec["image"]: rec}
                 write_truth(set_name, out_dir, records)
                 print(f"  {rec['image']:44s} {rec['runtime_s']:6.1f} s  {rec['timing_s']}  n={rec['n_scatterers']}", flush=True)
         else:
