@@ -72,9 +72,28 @@ frame re-rendered alone (``--frames``) is byte-identical. BLAS / OpenMP are
 pinned to one thread. Needle RF is cached by tip position and scale (the
 hold frames reuse it).
 
+Other insertions (``--scenario``, options)
+------------------------------------------
+The schedule, medium, seed, angle, entry point, frame rate and speeds are a
+:class:`Scenario`; the default one is ``data/sequence`` above (its frames
+and ``truth.json`` are unchanged by the options). ``SCENARIOS`` holds the
+named ones, ``--scenario NAME`` selects one (output ``data/NAME`` unless
+``--out``), and every field can be overridden on the command line
+(``--seed``, ``--medium``, ``--angle-deg``, ``--entry X Y``, ``--fps``,
+``--start-mm``, ``--phases``, ``--out-of-plane``, ``--transition``).
+``--phases`` is a comma-separated list of ``KIND:FRAMES[@MM_PER_FRAME]``
+with KIND ``pre``, ``insert``, ``hold`` or ``retract``, e.g.
+``pre:2,insert:14@0.8,hold:5,insert:8@0.5,retract:7@0.6``. A scenario's
+options are written to ``truth.json`` (``scenario``, ``options``,
+``command``), so the data say how they were made.
+
+The named scenarios ``sequence_b``, ``sequence_c`` and ``sequence_d`` are
+the unseen evaluation sequences of the tracker (issue 13): never tuned on.
+
 Usage
 -----
     python data/generate_sequence.py                  # all 60 frames, 1 process
+    python data/generate_sequence.py --scenario sequence_b   # -> data/sequence_b
     python data/generate_sequence.py --frames 0-3,30  # some frames only
     python data/generate_sequence.py --list           # print the schedule
     python data/generate_sequence.py --verify         # check PNGs vs truth.json
@@ -115,6 +134,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import generate_samples as gs  # noqa: E402
 
 OUT_DIR = Path(__file__).resolve().parent / "sequence"
+DATA_DIR = Path(__file__).resolve().parent
 TRUTH_NAME = "truth.json"
 
 SEED = 700
@@ -146,6 +166,145 @@ REVERB_STEPS = 2
 REVERB_STEP_MM = 0.6
 REVERB_DECAY = 0.35  # amplitude factor per step
 
+PHASE_KINDS = {"pre": "pre-insert", "insert": "insert", "hold": "hold", "retract": "retract"}
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """One insertion: medium, seed, geometry, frame rate and the motion schedule.
+
+    ``phases``: ``(kind, frames, mm_per_frame)`` with kind ``pre`` (no needle,
+    only before the first motion and with ``start_mm`` 0), ``insert``,
+    ``hold`` or ``retract``. ``start_mm``: the tip's distance past the entry
+    point before the first frame of the first motion phase (> 0: the needle
+    is already in the image in frame 0). Frames in ``out_of_plane`` show the
+    needle 26 dB down (invisible, phase ``out-of-plane``); those in
+    ``transition`` 8 dB down (still visible).
+    """
+
+    name: str = "sequence"
+    seed: int = SEED
+    medium: str = MEDIUM
+    fps: float = FPS
+    angle_deg: float = ANGLE_DEG
+    entry_px: tuple = ENTRY_PX
+    start_mm: float = 0.0
+    phases: tuple = (("pre", N_PRE, 0.0), ("insert", N_INSERT, INSERT_MM_PER_FRAME),
+                     ("hold", N_HOLD, 0.0), ("retract", N_RETRACT, RETRACT_MM_PER_FRAME))
+    out_of_plane: tuple = OUT_OF_PLANE
+    transition: tuple = TRANSITION
+    note: str = ""
+
+    @property
+    def n_frames(self) -> int:
+        return int(sum(n for _, n, _ in self.phases))
+
+    @property
+    def direction(self) -> np.ndarray:
+        return gs.shaft_direction(self.angle_deg)  # (dx, dy) = (dx, dz): square pixels
+
+    @property
+    def normal(self) -> np.ndarray:
+        d = self.direction
+        return np.array([-d[1], d[0]])
+
+    @property
+    def entry_mm(self) -> np.ndarray:
+        return np.array(gs.px_to_mm(*self.entry_px))
+
+    @property
+    def is_default(self) -> bool:
+        return self == DEFAULT_SCENARIO
+
+    def options(self) -> dict:
+        """The generator options of this scenario (written to truth.json)."""
+        return {
+            "seed": self.seed, "medium": self.medium, "fps": self.fps, "angle_deg": self.angle_deg,
+            "entry_px": list(self.entry_px), "start_mm": self.start_mm,
+            "phases": format_phases(self.phases), "out_of_plane": list(self.out_of_plane),
+            "transition": list(self.transition),
+        }
+
+    def command(self, out: str | None = None, *, explicit: bool = False) -> str:
+        """A command line that makes this scenario (``explicit``: every option spelled out)."""
+        o = self.options()
+        parts = ["python data/generate_sequence.py"]
+        if not explicit and self.name in SCENARIOS and SCENARIOS[self.name] == self:
+            parts.append(f"--scenario {self.name}")
+        else:
+            parts += [f"--seed {o['seed']}", f"--medium {o['medium']}", f"--fps {o['fps']:g}",
+                      f"--angle-deg {o['angle_deg']:g}",
+                      f"--entry {o['entry_px'][0]:g} {o['entry_px'][1]:g}",
+                      f"--start-mm {o['start_mm']:g}", f"--phases {o['phases']}",
+                      "--out-of-plane " + (",".join(map(str, o["out_of_plane"])) or "''"),
+                      "--transition " + (",".join(map(str, o["transition"])) or "''")]
+        if out:
+            parts.append(f"--out {out}")
+        return " ".join(parts)
+
+
+def parse_phases(text: str) -> tuple:
+    """``"pre:2,insert:14@0.8,hold:5"`` -> ``(("pre", 2, 0.0), ("insert", 14, 0.8), ("hold", 5, 0.0))``."""
+    out = []
+    for part in text.split(","):
+        part = part.strip()
+        if not part:
+            continue
+        kind, _, rest = part.partition(":")
+        n, _, v = rest.partition("@")
+        if kind not in PHASE_KINDS or not n.isdigit() or int(n) < 1:
+            raise SystemExit(f"bad phase {part!r}: KIND:FRAMES[@MM_PER_FRAME], KIND one of {sorted(PHASE_KINDS)}")
+        speed = float(v) if v else 0.0
+        if kind in ("insert", "retract") and not speed > 0:
+            raise SystemExit(f"phase {part!r} needs a speed > 0 (mm per frame), e.g. {kind}:{n}@0.5")
+        out.append((kind, int(n), speed))
+    return tuple(out)
+
+
+def format_phases(phases) -> str:
+    return ",".join(f"{k}:{n}" + (f"@{v:g}" if k in ("insert", "retract") else "") for k, n, v in phases)
+
+
+def parse_int_list(text: str) -> tuple:
+    return tuple(int(v) for v in text.replace(" ", "").split(",") if v)
+
+
+DEFAULT_SCENARIO = Scenario()
+
+#: Named scenarios. ``sequence`` is data/sequence; ``sequence_b`` .. ``sequence_d`` are the
+#: unseen evaluation sequences of the tracker (issue 13; other seeds, media, angles, speeds,
+#: a pause, a retraction, out-of-plane frames).
+SCENARIOS: dict[str, Scenario] = {
+    "sequence": DEFAULT_SCENARIO,
+    # from the right (142 deg = 38 deg below the horizontal), inhomogeneous agar-gelatin,
+    # 20 fps, 0.8 mm/frame (16 mm/s), out of plane during the first insertion, a pause, a
+    # slower second insertion and a retraction
+    "sequence_b": Scenario(
+        name="sequence_b", seed=811, medium="agar_gelatin", fps=20.0, angle_deg=142.0,
+        entry_px=(639.0, 40.0), start_mm=0.0,
+        phases=(("pre", 2, 0.0), ("insert", 14, 0.8), ("hold", 5, 0.0), ("insert", 8, 0.5),
+                ("retract", 7, 0.6)),
+        out_of_plane=(10, 11, 12), transition=(9, 13),
+        note="right entry, agar-gelatin, pause and second insertion, retraction"),
+    # from the left at a shallow 27 deg in sparse, dark gelatin, 15 fps, the needle already
+    # 6 mm in at frame 0 (no needle-free reference), 0.9 mm/frame (13.5 mm/s), out of plane
+    # twice (during the insertion and the retraction), a pause, a retraction
+    "sequence_c": Scenario(
+        name="sequence_c", seed=923, medium="gelatin", fps=15.0, angle_deg=27.0,
+        entry_px=(0.0, 90.0), start_mm=6.0,
+        phases=(("insert", 18, 0.9), ("hold", 4, 0.0), ("retract", 12, 0.7)),
+        out_of_plane=(11, 12, 13, 29), transition=(10, 14, 28, 30),
+        note="left entry, gelatin, needle in the first frame, pause, retraction"),
+    # from the left at a steep 48 deg in agar, 25 fps, fast (1.1 mm/frame = 27.5 mm/s), a
+    # long dropout (5 frames out of plane), a pause and a retraction
+    "sequence_d": Scenario(
+        name="sequence_d", seed=1031, medium="agar", fps=25.0, angle_deg=48.0,
+        entry_px=(0.0, 30.0), start_mm=0.0,
+        phases=(("pre", 2, 0.0), ("insert", 16, 1.1), ("hold", 6, 0.0), ("retract", 12, 0.8)),
+        out_of_plane=(9, 10, 11, 12, 13), transition=(8, 14),
+        note="left entry, agar, steep and fast, five frames out of plane, pause, retraction"),
+}
+
 
 @dataclass(frozen=True)
 class FrameState:
@@ -160,59 +319,74 @@ class FrameState:
         return self.needle and self.phase != "out-of-plane"
 
 
-def schedule() -> list[FrameState]:
-    out = [FrameState(k, "pre-insert", False, None, 0.0) for k in range(N_PRE)]
-    k = N_PRE
-    for i in range(1, N_INSERT + 1):
-        s = round(INSERT_MM_PER_FRAME * i, 9)
-        if k in OUT_OF_PLANE:
-            out.append(FrameState(k, "out-of-plane", True, s, OUT_OF_PLANE_RC_SCALE))
-        else:
-            out.append(FrameState(k, "insert", True, s, TRANSITION_RC_SCALE if k in TRANSITION else 1.0))
-        k += 1
-    s_stop = out[-1].s_mm
-    for _ in range(N_HOLD):
-        out.append(FrameState(k, "hold", True, s_stop, 1.0))
-        k += 1
-    for i in range(1, N_RETRACT + 1):
-        out.append(FrameState(k, "retract", True, round(s_stop - RETRACT_MM_PER_FRAME * i, 9), 1.0))
-        k += 1
+def schedule(scn: Scenario = DEFAULT_SCENARIO) -> list[FrameState]:
+    """The frames of a scenario (for the default one: 3 pre, 37 insert, 8 hold, 12 retract)."""
+    out: list[FrameState] = []
+    k = 0
+    s = float(scn.start_mm)
+    moved = s > 0
+    oop, trans = set(scn.out_of_plane), set(scn.transition)
+    for kind, n, v in scn.phases:
+        if kind == "pre":
+            if moved:
+                raise SystemExit("a 'pre' phase (no needle) must come before the needle enters "
+                                 "(and needs --start-mm 0)")
+            out += [FrameState(k + i, "pre-insert", False, None, 0.0) for i in range(n)]
+            k += n
+            continue
+        s0 = s
+        for i in range(1, n + 1):
+            if kind == "insert":
+                s = round(s0 + v * i, 9)
+            elif kind == "retract":
+                s = round(s0 - v * i, 9)
+            if not s > 0:
+                raise SystemExit(f"frame {k}: the tip would leave the image (s = {s} mm)")
+            moved = True
+            if k in oop:
+                out.append(FrameState(k, "out-of-plane", True, s, OUT_OF_PLANE_RC_SCALE))
+            else:
+                out.append(FrameState(k, kind, True, s, TRANSITION_RC_SCALE if k in trans else 1.0))
+            k += 1
+        if kind == "hold" and not moved:
+            raise SystemExit("a 'hold' phase needs the needle in the image")
     return out
 
 
 # --------------------------------------------------------------------------
 # Geometry
 # --------------------------------------------------------------------------
-DIR = gs.shaft_direction(ANGLE_DEG)  # (dx, dy) = (dx, dz): square pixels
-NORMAL = np.array([-DIR[1], DIR[0]])
-ENTRY_MM = np.array(gs.px_to_mm(*ENTRY_PX))
+DIR = DEFAULT_SCENARIO.direction
+NORMAL = DEFAULT_SCENARIO.normal
+ENTRY_MM = DEFAULT_SCENARIO.entry_mm
 
 
-def back_extension_mm() -> float:
+def back_extension_mm(scn: Scenario = DEFAULT_SCENARIO) -> float:
     """Shaft length from the entry point back to the edge of the scatterer domain."""
-    lens = [(ENTRY_MM[1] - gs.SHAFT_MIN_Z_MM) / DIR[1]]
-    if DIR[0] > 0:
-        lens.append((ENTRY_MM[0] - gs.DOMAIN_X_MM[0]) / DIR[0])
-    elif DIR[0] < 0:
-        lens.append((ENTRY_MM[0] - gs.DOMAIN_X_MM[1]) / DIR[0])
+    d, e = scn.direction, scn.entry_mm
+    lens = [(e[1] - gs.SHAFT_MIN_Z_MM) / d[1]]
+    if d[0] > 0:
+        lens.append((e[0] - gs.DOMAIN_X_MM[0]) / d[0])
+    elif d[0] < 0:
+        lens.append((e[0] - gs.DOMAIN_X_MM[1]) / d[0])
     return float(min(lens))
 
 
-def tip_mm(s_mm: float) -> np.ndarray:
-    return ENTRY_MM + s_mm * DIR
+def tip_mm(s_mm: float, scn: Scenario = DEFAULT_SCENARIO) -> np.ndarray:
+    return scn.entry_mm + s_mm * scn.direction
 
 
-def tip_px(s_mm: float) -> np.ndarray:
-    return np.array(ENTRY_PX) + (s_mm / gs.PIXEL_MM) * DIR
+def tip_px(s_mm: float, scn: Scenario = DEFAULT_SCENARIO) -> np.ndarray:
+    return np.array(scn.entry_px) + (s_mm / gs.PIXEL_MM) * scn.direction
 
 
 # --------------------------------------------------------------------------
 # Scatterers
 # --------------------------------------------------------------------------
-def medium_scatterers():
+def medium_scatterers(scn: Scenario = DEFAULT_SCENARIO):
     """The medium (same for every frame): generate_samples' model, no needle."""
-    spec = gs.Spec("sequence_medium", MEDIUM, SEED)
-    return gs.build_scatterers(spec, np.random.default_rng(SEED))
+    spec = gs.Spec("sequence_medium", scn.medium, scn.seed)
+    return gs.build_scatterers(spec, np.random.default_rng(scn.seed))
 
 
 @dataclass(frozen=True)
@@ -225,25 +399,28 @@ class NeedlePattern:
     reverb_amp: tuple[float, ...]
 
 
-def needle_pattern(max_s_mm: float) -> NeedlePattern:
-    rng = np.random.default_rng([SEED, 2])
-    length = max_s_mm + back_extension_mm()
+def needle_pattern(max_s_mm: float, scn: Scenario = DEFAULT_SCENARIO) -> NeedlePattern:
+    rng = np.random.default_rng([scn.seed, 2])
+    length = max_s_mm + back_extension_mm(scn)
     n = int(round(gs.NEEDLE_DENSITY_PER_MM2 * gs.NEEDLE_THICKNESS_MM * length))
     u = rng.uniform(-length, 0.0, n)
     v = rng.uniform(-gs.NEEDLE_THICKNESS_MM / 2, gs.NEEDLE_THICKNESS_MM / 2, n)
-    steep = math.degrees(math.atan2(abs(DIR[1]), abs(DIR[0])))
+    d = scn.direction
+    steep = math.degrees(math.atan2(abs(d[1]), abs(d[0])))
     rc = gs._rayleigh(rng, n, gs.NEEDLE_RC * math.sqrt(math.cos(math.radians(steep))))
     amps = tuple(REVERB_DECAY**k for k in range(1, REVERB_STEPS + 1))
     return NeedlePattern(u, v, rc, amps)
 
 
-def needle_scatterers(pat: NeedlePattern, s_mm: float, rc_scale: float):
+def needle_scatterers(pat: NeedlePattern, s_mm: float, rc_scale: float,
+                      scn: Scenario = DEFAULT_SCENARIO):
     """Positions (mm) and RC of the needle (shaft + reverberation) with the tip at ``s_mm``."""
-    keep = s_mm + pat.u >= -back_extension_mm()
+    keep = s_mm + pat.u >= -back_extension_mm(scn)
     along = s_mm + pat.u[keep]
     v = pat.v[keep]
-    x = ENTRY_MM[0] + along * DIR[0] + v * NORMAL[0]
-    z = ENTRY_MM[1] + along * DIR[1] + v * NORMAL[1]
+    d, nrm, e = scn.direction, scn.normal, scn.entry_mm
+    x = e[0] + along * d[0] + v * nrm[0]
+    z = e[1] + along * d[1] + v * nrm[1]
     rc = pat.rc[keep] * rc_scale
     xs, zs, rcs = [x], [z], [rc]
     for k, a in enumerate(pat.reverb_amp, start=1):
@@ -264,14 +441,15 @@ def max_element_distance(x_mm, z_mm, param) -> tuple[float, int]:
 class Simulator:
     """Medium RF (once), DAS matrices (once), needle RF per frame (cached)."""
 
-    def __init__(self, log=print):
+    def __init__(self, log=print, scn: Scenario = DEFAULT_SCENARIO):
         import pymust
 
         self.pymust = pymust
+        self.scn = scn
         self.times = {}
         t0 = time.perf_counter()
-        self.param, self.txdel = gs.make_param(MEDIUM)
-        xm, zm, rcm = medium_scatterers()
+        self.param, self.txdel = gs.make_param(scn.medium)
+        xm, zm, rcm = medium_scatterers(scn)
         self.n_medium = len(rcm)
         self.max_d, i = max_element_distance(xm, zm, self.param)
         self.anchor = (xm[i : i + 1], zm[i : i + 1])  # RC = 0 in needle simulations
@@ -284,8 +462,8 @@ class Simulator:
         self.times["dasmtx"] = time.perf_counter() - t0
         nnz = sum(M.nnz for _, M in self.das)
         log(f"DAS matrices: {nnz} non-zeros, {self.times['dasmtx']:.1f} s")
-        s_max = max(st.s_mm for st in schedule() if st.needle)
-        self.pattern = needle_pattern(s_max)
+        s_max = max(st.s_mm for st in schedule(scn) if st.needle)
+        self.pattern = needle_pattern(s_max, scn)
         self._cache: dict[tuple[float, float], tuple[np.ndarray, int]] = {}
         self.times["needle_simus"] = 0.0
 
@@ -295,7 +473,7 @@ class Simulator:
         key = (st.s_mm, st.rc_scale)
         if key not in self._cache:
             t0 = time.perf_counter()
-            x, z, rc = needle_scatterers(self.pattern, st.s_mm, st.rc_scale)
+            x, z, rc = needle_scatterers(self.pattern, st.s_mm, st.rc_scale, self.scn)
             d, _ = max_element_distance(x, z, self.param)
             assert d <= self.max_d, "needle beyond the medium's farthest scatterer"
             x = np.concatenate([x, self.anchor[0]])
@@ -311,9 +489,9 @@ class Simulator:
         rf_n, n = self.needle_rf(st)
         RF = self.rf_medium + rf_n
         if NOISE_RF_STD > 0:
-            RF = RF + np.random.default_rng([SEED, 1, st.frame]).normal(0.0, NOISE_RF_STD, RF.shape)
+            RF = RF + np.random.default_rng([self.scn.seed, 1, st.frame]).normal(0.0, NOISE_RF_STD, RF.shape)
         IQ = self.pymust.rf2iq(RF, self.param)
-        env = gs.envelope(gs.das_apply(IQ, self.das), MEDIUM, self.param)
+        env = gs.envelope(gs.das_apply(IQ, self.das), self.scn.medium, self.param)
         return gs.log_compress(env), n
 
 
@@ -324,21 +502,23 @@ def frame_name(k: int) -> str:
     return f"frame_{k:03d}.png"
 
 
-def frame_record(st: FrameState) -> dict:
+def frame_record(st: FrameState, scn: Scenario = DEFAULT_SCENARIO) -> dict:
     rec = {
         "frame": st.frame,
         "image": frame_name(st.frame),
-        "t_s": round(st.frame / FPS, 6),
+        "t_s": round(st.frame / scn.fps, 6),
         "visible": st.visible,
         "needle": st.needle,
     }
     if st.needle:
-        tp = tip_px(st.s_mm)
-        entry = gs.entry_point(tp, ANGLE_DEG)
-        assert abs(entry[0] - ENTRY_PX[0]) < 1e-6 and abs(entry[1] - ENTRY_PX[1]) < 1e-6, entry
+        tp = tip_px(st.s_mm, scn)
+        if not (0 <= tp[0] <= gs.WIDTH - 1 and 0 <= tp[1] <= gs.HEIGHT - 1):
+            raise SystemExit(f"frame {st.frame}: tip {tp.round(1).tolist()} px outside the image")
+        entry = gs.entry_point(tp, scn.angle_deg)
+        assert abs(entry[0] - scn.entry_px[0]) < 1e-6 and abs(entry[1] - scn.entry_px[1]) < 1e-6, entry
         ang = math.degrees(math.atan2(tp[1] - entry[1], tp[0] - entry[0])) % 180.0
-        assert abs(ang - ANGLE_DEG) < 1e-9
-        tm = tip_mm(st.s_mm)
+        assert abs(ang - scn.angle_deg) < 1e-9
+        tm = tip_mm(st.s_mm, scn)
         rec.update(
             entry=[round(entry[0], 3), round(entry[1], 3)],
             tip=[round(float(tp[0]), 3), round(float(tp[1]), 3)],
@@ -352,20 +532,20 @@ def frame_record(st: FrameState) -> dict:
     return rec
 
 
-def truth_header() -> dict:
-    med = gs.MEDIA[MEDIUM]
-    return {
+def truth_header(scn: Scenario = DEFAULT_SCENARIO) -> dict:
+    med = gs.MEDIA[scn.medium]
+    head = {
         "pixel_mm": gs.PIXEL_MM,
         "width": gs.WIDTH,
         "height": gs.HEIGHT,
-        "fps": FPS,
+        "fps": scn.fps,
         "probe": gs.PROBE,
-        "medium": MEDIUM,
+        "medium": scn.medium,
         "c_m_per_s": med.c_m_per_s,
         "attenuation_db_per_cm_mhz": med.attenuation_db_per_cm_mhz,
         "first_row_depth_mm": gs.FIRST_ROW_MM,
         "x0_mm": round(gs.X0_MM, 6),
-        "angle_deg": ANGLE_DEG,
+        "angle_deg": scn.angle_deg,
         "generator": "data/generate_sequence.py",
         "pymust_version": "0.1.9",
         "coordinates": (
@@ -386,17 +566,32 @@ def truth_header() -> dict:
         "out_of_plane_rc_scale": OUT_OF_PLANE_RC_SCALE,
         "noise_rf_std": NOISE_RF_STD,
         "reverberation": {"steps": REVERB_STEPS, "step_mm": REVERB_STEP_MM, "decay_per_step": REVERB_DECAY},
-        "seed": SEED,
-        "n_frames": len(schedule()),
+        "seed": scn.seed,
+        "n_frames": len(schedule(scn)),
         "frames": [],
     }
+    if not scn.is_default:
+        head["motion"] = {
+            "phases": [{"kind": PHASE_KINDS[k], "frames": n,
+                        **({"mm_per_frame": v, "mm_per_s": round(v * scn.fps, 6)}
+                           if k in ("insert", "retract") else {})} for k, n, v in scn.phases],
+            "start_mm": scn.start_mm,
+            "out_of_plane_frames": list(scn.out_of_plane),
+            "transition_frames": list(scn.transition),
+            "note": "tip moves along the fixed shaft line; probe and phantom do not move",
+        }
+        frames = head.pop("frames")
+        head.update(scenario=scn.name, note=scn.note, options=scn.options(),
+                    command=scn.command(), command_explicit=scn.command(f"data/{scn.name}", explicit=True),
+                    frames=frames)
+    return head
 
 
-def write_truth(out_dir: Path, runtimes: dict, extra: dict) -> None:
-    truth = truth_header()
+def write_truth(out_dir: Path, runtimes: dict, extra: dict, scn: Scenario = DEFAULT_SCENARIO) -> None:
+    truth = truth_header(scn)
     truth.update(extra)
-    for st in schedule():
-        rec = frame_record(st)
+    for st in schedule(scn):
+        rec = frame_record(st, scn)
         if st.frame in runtimes:
             rec.update(runtimes[st.frame])
         truth["frames"].append(rec)
@@ -412,9 +607,10 @@ def _axis_coords(rec: dict, shape):
     h, w = shape
     yy, xx = np.mgrid[0:h, 0:w]
     tip = np.array(rec["tip"], float)
-    n = np.array([-DIR[1], DIR[0]]) if DIR[0] >= 0 else np.array([DIR[1], -DIR[0]])
+    d = gs.shaft_direction(rec.get("angle_deg", ANGLE_DEG))
+    n = np.array([-d[1], d[0]]) if d[0] >= 0 else np.array([d[1], -d[0]])
     rel = np.stack([xx - tip[0], yy - tip[1]], -1)
-    return rel @ DIR, rel @ n  # u (0 at the tip), v (positive = deeper)
+    return rel @ d, rel @ n  # u (0 at the tip), v (positive = deeper)
 
 
 def _diff_tip(diff: np.ndarray, rec: dict) -> float:
@@ -467,12 +663,13 @@ def verify(out_dir: Path) -> int:
         img = np.asarray(Image.open(out_dir / rec["image"]))
         assert img.shape == (truth["height"], truth["width"]) and img.dtype == np.uint8, rec["image"]
         imgs[rec["frame"]] = img.astype(np.float64)
-    ref_frames = [r["frame"] for r in truth["frames"] if not r["needle"]]
-    # Reference: the first needle-free frame (others are compared with it too).
+    ref_frames = [r["frame"] for r in truth["frames"] if not r["needle"]] or [truth["frames"][0]["frame"]]
+    # Reference: the first needle-free frame (others are compared with it too); with the needle
+    # in every frame, the first frame (its differences then show only the motion since then).
     ref = imgs[ref_frames[0]]
     # Region far from the needle path (> 60 px on the shallow side of the line
     # or > 80 px on the deep side): the speckle must be the same in every frame.
-    any_rec = next(r for r in truth["frames"] if r["needle"])
+    any_rec = dict(next(r for r in truth["frames"] if r["needle"]), angle_deg=truth["angle_deg"])
     _, v_line = _axis_coords(any_rec, ref.shape)
     far = (v_line < -60) | (v_line > 80)
     corrs, fails = [], 0
@@ -570,16 +767,53 @@ def parse_frames(text: str, n: int) -> list[int]:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--frames", default="", help="frames to render, e.g. 0-3,30 (default: all)")
-    ap.add_argument("--out", type=Path, default=OUT_DIR, help="output directory")
+    ap.add_argument("--out", type=Path, default=None,
+                    help="output directory (default data/sequence, or data/NAME for --scenario NAME)")
     ap.add_argument("--list", action="store_true", help="print the schedule and exit")
     ap.add_argument("--verify", action="store_true", help="check the written frames against truth.json and exit")
     ap.add_argument("--check-linearity", action="store_true", help="check simus linearity on a subset and exit")
+    ap.add_argument("--scenario", choices=sorted(SCENARIOS), default="sequence",
+                    help="a named scenario (default: data/sequence); the options below override its fields")
+    ap.add_argument("--seed", type=int, default=None, help="seed of the medium, the needle pattern and the noise")
+    ap.add_argument("--medium", choices=sorted(gs.MEDIA), default=None, help="phantom medium")
+    ap.add_argument("--fps", type=float, default=None, help="frame rate (frames/s)")
+    ap.add_argument("--angle-deg", type=float, default=None, help="shaft angle, atan2(dy, dx) mod 180")
+    ap.add_argument("--entry", type=float, nargs=2, default=None, metavar=("X", "Y"),
+                    help="entry point on the image border (px)")
+    ap.add_argument("--start-mm", type=float, default=None,
+                    help="tip past the entry point before the first motion frame (mm; > 0: needle in frame 0)")
+    ap.add_argument("--phases", default=None, help="motion schedule, e.g. pre:2,insert:14@0.8,hold:5,retract:7@0.6")
+    ap.add_argument("--out-of-plane", default=None, help="frames with the needle out of plane, e.g. 10,11,12")
+    ap.add_argument("--transition", default=None, help="frames half out of plane (still visible)")
     args = ap.parse_args(argv)
 
-    sched = schedule()
+    import dataclasses
+
+    scn = SCENARIOS[args.scenario]
+    over = {}
+    for key, val in (("seed", args.seed), ("medium", args.medium), ("fps", args.fps),
+                     ("angle_deg", args.angle_deg), ("start_mm", args.start_mm)):
+        if val is not None:
+            over[key] = val
+    if args.entry is not None:
+        over["entry_px"] = tuple(args.entry)
+    if args.phases is not None:
+        over["phases"] = parse_phases(args.phases)
+    if args.out_of_plane is not None:
+        over["out_of_plane"] = parse_int_list(args.out_of_plane)
+    if args.transition is not None:
+        over["transition"] = parse_int_list(args.transition)
+    if over:
+        scn = dataclasses.replace(scn, name="custom" if args.scenario == "sequence" else args.scenario + "_custom",
+                                  note="custom options", **over)
+    if args.out is None:
+        args.out = DATA_DIR / scn.name if scn.name in SCENARIOS else None
+        if args.out is None:
+            raise SystemExit("custom options: give --out DIR")
+    sched = schedule(scn)
     if args.list:
         for st in sched:
-            print(json.dumps(frame_record(st)))
+            print(json.dumps(frame_record(st, scn)))
         return 0
     if args.verify:
         return verify(args.out)
@@ -599,7 +833,7 @@ def main(argv=None) -> int:
         runtimes.update(old)
 
     t_start = time.perf_counter()
-    sim = Simulator(log=lambda m: print(m, flush=True))
+    sim = Simulator(log=lambda m: print(m, flush=True), scn=scn)
     for k in todo:
         t0 = time.perf_counter()
         img, n = sim.render(sched[k])
@@ -619,7 +853,7 @@ def main(argv=None) -> int:
             "note": "1 process, 1 BLAS thread; per-frame runtime_s includes the needle simus (about 0.1 s when its RF is cached)",
         },
     }
-    write_truth(out_dir, runtimes, extra)
+    write_truth(out_dir, runtimes, extra, scn)
     print(f"total wall time {total:.1f} s", flush=True)
     return 0
 

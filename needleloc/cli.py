@@ -2,7 +2,8 @@
 
 ``needleloc locate IMAGE... [--pixel-mm MM] [--entry left|right] [--angle-range LO HI]
 [--roi X0 Y0 X1 Y1] [--mask MASK.png] [--json] [--save-overlay DIR]``
-    One line per image. Human form: image, found, angle, tip, score, ms.
+    One line per image (a DICOM file: one per frame, ``FILE[k]``, with the
+    pixel size of its header unless ``--pixel-mm`` is given). Human form: image, found, angle, tip, score, ms.
     The hints (entry side, a needle guide's angle range in deg, a region of
     interest box in px) narrow the search; ``--mask`` gives the imaging
     region (white = image) instead of detecting it.
@@ -12,8 +13,12 @@
     ``time_ms``; an unreadable file gives ``{"image", "found": false,
     "error"}`` and the batch goes on. Exit code 1 if any image failed, 0
     otherwise, 2 for usage errors. Overlays go to ``DIR/<stem>_overlay.png``.
-``needleloc evaluate TRUTH.json [--pixel-mm MM] [--json]``
-    Accuracy against a ground-truth file (see :mod:`needleloc.evaluate`).
+``needleloc evaluate TRUTH.json [--pixel-mm MM] [--json] [--measure locate|difference]``
+    Accuracy against a ground-truth file (see :mod:`needleloc.evaluate`). A
+    sequence truth file (a ``frames`` list, e.g. ``data/sequence/truth.json``)
+    is tracked (:mod:`needleloc.track`) and scored
+    (:func:`needleloc.evaluate.evaluate_sequence`): per-frame error, RMS and
+    largest error from the first detection on, the first detection.
 ``needleloc bench [IMAGES...] [--repeat N] [--threads N] [--bins K] [--json]``
     Per-stage timing of ``locate`` (mean, std, median and min in ms over
     frames and repeats, after a warm-up call), with the source's C++ timings
@@ -37,7 +42,10 @@
     (sequential / pipelined, median of the per-repeat ratios, listed in
     ``speedup_per_repeat``), ``speedup_vs_threaded``, ``frame_parallel_ms`` and
     ``speedup_frame_parallel`` (K processes on alternate whole frames: the
-    machine's ceiling for K bins), ``ideal_speedup`` (sum of the bins /
+    machine's ceiling for K bins), ``vs_ceiling`` (pipelined throughput / the
+    ceiling's, median of ``vs_ceiling_per_repeat``), the per-repeat
+    ``sequential_ms_per_repeat``, ``pipelined_ms_per_repeat`` and
+    ``frame_parallel_ms_per_repeat``, ``ideal_speedup`` (sum of the bins /
     largest bin), ``pipelined_latency_ms``, ``bins`` (stages, ms),
     ``results_identical``, ``cores`` and ``histogram`` (Fig. 28: per-frame ms
     sequential, output intervals pipelined). The pipelined part needs the real
@@ -219,32 +227,70 @@ def cmd_locate(args) -> int:
     prog = _Progress(len(args.images), enabled=None if not args.quiet else False)
     failed = 0
     for i, name in enumerate(args.images, start=1):
-        try:
-            img = read_image(name)
-            t0 = time.perf_counter()
-            res = _locate(img, pixel_mm=args.pixel_mm, **hint_kw)
-            dt = (time.perf_counter() - t0) * 1e3
-            rec = _result_record(name, res, dt)
-            if out_dir is not None:
-                _write_overlay(img, res, out_dir / f"{Path(name).stem}_overlay.png")
-        except ImageReadError as exc:
-            rec = {"image": name, "found": False, "error": str(exc)}
-        except Exception as exc:  # noqa: BLE001 - one bad frame must not stop the batch
-            rec = {"image": name, "found": False, "error": f"{type(exc).__name__}: {exc}"}
-        if "error" in rec:
-            failed += 1
-        if prog.enabled:
-            prog.stream.write("\r\033[K")  # clear the bar, print the row, redraw the bar
-        print(json.dumps(rec) if args.json else _human_line(rec), flush=True)
+        for label, img, px, err in _locate_inputs(name, args.pixel_mm):
+            try:
+                if err is not None:
+                    raise err
+                t0 = time.perf_counter()
+                res = _locate(img, pixel_mm=px, **hint_kw)
+                dt = (time.perf_counter() - t0) * 1e3
+                rec = _result_record(label, res, dt)
+                if out_dir is not None:
+                    stem = Path(name).stem + (label[len(name):].replace("[", "_").replace("]", "")
+                                              if label != name else "")
+                    _write_overlay(img, res, out_dir / f"{stem}_overlay.png")
+            except ImageReadError as exc:
+                rec = {"image": label, "found": False, "error": str(exc)}
+            except Exception as exc:  # noqa: BLE001 - one bad frame must not stop the batch
+                rec = {"image": label, "found": False, "error": f"{type(exc).__name__}: {exc}"}
+            if "error" in rec:
+                failed += 1
+            if prog.enabled:
+                prog.stream.write("\r\033[K")  # clear the bar, print the row, redraw the bar
+            print(json.dumps(rec) if args.json else _human_line(rec), flush=True)
         prog.update(i, Path(name).name)
     prog.close()
     return 1 if failed else 0
 
 
+def _locate_inputs(name, pixel_mm):
+    """``(label, image, pixel_mm, error)`` for each frame of one input file (DICOM: every frame).
+
+    A DICOM file gives its pixel size (unless ``pixel_mm`` is given) and one
+    entry per frame, labelled ``name[k]`` when it has several; an unreadable
+    file gives one entry with the error.
+    """
+    from needleloc.io import is_dicom, read_dicom
+
+    try:
+        if is_dicom(name):
+            d = read_dicom(name, need_spacing=pixel_mm is None)
+            px = pixel_mm if pixel_mm is not None else d.pixel_mm
+            return [(f"{name}[{k}]" if d.n_frames > 1 else name, f, px, None)
+                    for k, f in enumerate(d.frames)]
+        return [(name, read_image(name), pixel_mm, None)]
+    except ImageReadError as exc:
+        return [(name, None, pixel_mm, exc)]
+
+
 # ------------------------------------------------------------------ evaluate
 def cmd_evaluate(args) -> int:
-    from needleloc.evaluate import TruthFileError, evaluate, load_truth
+    from needleloc.evaluate import TruthFileError, evaluate, evaluate_sequence, is_sequence_truth, load_truth
 
+    if is_sequence_truth(args.truth):
+        n = len(json.loads(Path(args.truth).read_text())["frames"])
+        prog = _Progress(n, enabled=None if not args.quiet else False)
+        try:
+            rep = evaluate_sequence(args.truth, measure=args.measure, pixel_mm=args.pixel_mm,
+                                    locate_fn=None if _locate is _LOCATE else _locate,
+                                    progress=lambda i, n_, name: prog.update(i, name))
+        except TruthFileError as exc:
+            prog.close()
+            print(f"needleloc evaluate: {exc}", file=sys.stderr)
+            return 2
+        prog.close()
+        print(json.dumps(_clean(rep.to_dict())) if args.json else rep.summary())
+        return 0
     try:
         truth = load_truth(args.truth)
     except TruthFileError as exc:
@@ -415,6 +461,9 @@ def _print_pipeline(out) -> None:
     if "frame_parallel_ms" in out:
         print(f"  ceiling: {k} processes on alternate whole frames {out['frame_parallel_ms']:6.2f} ms/frame: "
               f"speedup {out['speedup_frame_parallel']:.2f} (what {k} cores give on this workload)")
+        r = out["vs_ceiling_per_repeat"]
+        print(f"  pipelined throughput / ceiling: {out['vs_ceiling']:.3f} (median; per repeat "
+              f"{', '.join(f'{v:.3f}' for v in r)}; range {min(r):.3f}-{max(r):.3f})")
     print(f"  speedup (median of {len(out['speedup_per_repeat'])} repeats) {out['speedup']:.2f} vs sequential, {out['speedup_vs_threaded']:.2f} vs threaded "
           f"sequential (ideal {out['ideal_speedup']:.2f} from the bins); results identical: "
           f"{out['results_identical']}")
@@ -422,129 +471,27 @@ def _print_pipeline(out) -> None:
 
 
 def _run_pipeline_bench(frames, args) -> dict:
-    """Sequential vs bin-packed pipeline on ``frames`` (see :mod:`needleloc.pipeline`).
+    """Sequential vs bin-packed pipeline on ``frames``: :func:`needleloc.pipeline.benchmark`.
 
-    Per repeat, interleaved (the machine may be shared): one sequential pass with
-    OpenCV limited to one thread, one with OpenCV's default threading, one
-    pipelined pass with a process per bin (:class:`~needleloc.pipeline.ProcessPipeline`,
-    where ``fork`` exists) and one with a thread per bin
-    (:class:`~needleloc.pipeline.Pipeline`), all with ``cv2.setNumThreads(1)``
-    in the pipelines. The bins are packed from the stage means of the first
-    single-thread sequential pass. The speed-ups are medians over the repeats of
-    the ratios within each repeat (robust against a noisy neighbour).
+    The one benchmark function of the toolkit (the notebook 06 helper and the
+    main job use it too): per repeat, interleaved (the machine may be shared),
+    one sequential pass with OpenCV limited to one thread, one with OpenCV's
+    default threading, one pipelined pass with a process per bin
+    (:class:`~needleloc.pipeline.ProcessPipeline`, workers started by
+    forkserver) and one with a thread per bin, and the frame-parallel ceiling;
+    the speed-ups and the ratio to the ceiling are per repeat, their medians
+    reported (robust against a noisy neighbour).
     """
-    import os
+    from needleloc.pipeline import LocalizerStages, benchmark
 
-    import cv2
-
-    from needleloc import _procpipe
-    from needleloc.locate import localizer_stages
-    from needleloc.pipeline import (frame_parallel_ms, localizer_pipeline, pack_bins,
-                                    run_sequential, summarize)
-
-    stages = localizer_stages(args.pixel_mm)
-    names = [st.name for st in stages]
-    imgs = [img for _, img in frames]
-    threads_default = cv2.getNumThreads()
-    try:
-        _procpipe.fork_context()
-        backends = ["process", "thread"]
-    except RuntimeError:
-        backends = ["thread"]
-    if args.backend == "thread":
-        backends = ["thread"]
-
-    def seq(nthreads):
-        cv2.setNumThreads(nthreads)
-        t0 = time.perf_counter()
-        res = list(run_sequential(imgs, stages))
-        return res, summarize(res, t_begin=t0)
-
-    def one_thread():
-        cv2.setNumThreads(1)
-
-    try:
-        seq(1)                                              # warm-up (caches, kernels)
-        seq_res, per_stage = [], {n: [] for n in names}
-        seq1, seqt = [], []
-        pipe = {b: [] for b in backends}
-        iv_pipe, lat_pipe, ceil = [], [], []
-        identical = True
-        bins = None
-        for rep in range(args.repeat):
-            r1, s1 = seq(1)
-            seq1.append(s1.ms_per_frame)
-            seq_res += r1
-            for r in r1:
-                for n, ms in r.stage_ms.items():
-                    per_stage[n].append(ms)
-            _, st = seq(threads_default)
-            seqt.append(st.ms_per_frame)
-            if bins is None:        # packed from the first pass's measured stage means
-                means = [float(np.mean(per_stage[n])) if per_stage[n] else 0.0 for n in names]
-                bins = pack_bins(means, args.bins)
-            cv2.setNumThreads(1)
-            for b in backends:
-                with localizer_pipeline(stages, bins, b) as p:
-                    rp = list(p.map(imgs))
-                pipe[b].append(p.stats.steady_ms)
-                if b == backends[0]:
-                    iv_pipe += p.stats.intervals_ms[len(bins):]
-                    lat_pipe += p.stats.latency_ms
-                identical &= all(a.ok and b_.ok and a.value.to_dict() == b_.value.to_dict()
-                                 for a, b_ in zip(r1, rp)) and len(r1) == len(rp)
-            if "process" in backends and ceil is not None:
-                # a measurement, not a result: if the forked workers do not finish in a
-                # generous time (one rare hang seen in the tests), report no ceiling
-                try:
-                    ceil.append(frame_parallel_ms(imgs, stages, len(bins), worker_init=one_thread,
-                                                  timeout_s=max(30.0, 0.2 * len(imgs))))
-                except RuntimeError as exc:
-                    print(f"needleloc bench: frame-parallel ceiling not measured: {exc}", file=sys.stderr)
-                    ceil = None
-    finally:
-        cv2.setNumThreads(threads_default)
-
-    def stat(v):
-        a = np.asarray(v, dtype=float)
-        return {"mean_ms": float(a.mean()) if a.size else 0.0,
-                "std_ms": float(a.std(ddof=1)) if a.size > 1 else 0.0, "n": int(a.size)}
-
-    means = [stat(per_stage[n])["mean_ms"] for n in names]
-    bin_of = {i: b for b, idx in enumerate(bins) for i in idx}
-    ps = {n: dict(stat(per_stage[n]), bin=bin_of[i]) for i, n in enumerate(names)}
-    bin_ms = [float(sum(means[i] for i in idx)) for idx in bins]
-    s1, st_, main = np.asarray(seq1), np.asarray(seqt), np.asarray(pipe[backends[0]])
-    out = {
-        "cores": os.cpu_count(),
-        "threads_default": int(threads_default),
-        "backend": backends[0],
-        "pipeline_stages": ps,
-        "bins": [{"stages": [names[i] for i in idx], "ms": bin_ms[b]} for b, idx in enumerate(bins)],
-        "sequential_ms": float(s1.mean()),
-        "sequential_threaded_ms": float(st_.mean()),
-        "pipelined_ms": float(main.mean()),
-        "pipelined_latency_ms": float(np.mean(lat_pipe)),
-        "throughput_fps": 1e3 / float(main.mean()),
-        "speedup": float(np.median(s1 / main)),
-        "speedup_vs_threaded": float(np.median(st_ / main)),
-        "speedup_per_repeat": [float(v) for v in s1 / main],
-        "ideal_speedup": float(sum(bin_ms) / max(bin_ms)),
-        "results_identical": bool(identical),
-        # Fig. 28: per-frame time, sequential (one frame after the other) vs pipelined
-        # (interval between consecutive outputs once the pipeline is full)
-        "histogram": {"sequential_ms": [float(r.latency_ms) for r in seq_res],
-                      "pipelined_ms": [float(v) for v in iv_pipe]},
-    }
-    if "thread" in backends and backends[0] != "thread":
-        th = np.asarray(pipe["thread"])
-        out["pipelined_threads_ms"] = float(th.mean())
-        out["speedup_threads"] = float(np.median(s1 / th))
-    if ceil:                 # None or [] when not measured
-        c_ = np.asarray(ceil)
-        out["frame_parallel_ms"] = float(c_.mean())
-        out["speedup_frame_parallel"] = float(np.median(s1 / c_))
-    return out
+    backends = ("thread",) if args.backend == "thread" else ("process", "thread")
+    res = benchmark([img for _, img in frames], stages=LocalizerStages(args.pixel_mm),
+                    bins=args.bins, repeat=args.repeat, backends=backends,
+                    ceiling=args.backend != "thread")
+    if res.ceiling_error:
+        print(f"needleloc bench: frame-parallel ceiling not measured: {res.ceiling_error}",
+              file=sys.stderr)
+    return res.to_dict()
 
 
 def _run_bench(frames, source, args) -> dict:
@@ -628,7 +575,9 @@ def build_parser() -> argparse.ArgumentParser:
         description="Localize the needle in each image: one line (or one JSON object) per image. "
         "Exit code 1 if any image could not be read, 0 otherwise.",
     )
-    lp.add_argument("images", nargs="+", metavar="IMAGE", help="image files (PNG, JPEG, ...; converted to 8-bit grey)")
+    lp.add_argument("images", nargs="+", metavar="IMAGE",
+                    help="image files (PNG, JPEG, ...; converted to 8-bit grey) or DICOM files (every "
+                    "frame; the pixel size from the header)")
     lp.add_argument("--pixel-mm", type=_positive_float, default=None, metavar="MM", help="pixel spacing in mm per px (gives tip_mm)")
     lp.add_argument("--entry", choices=["left", "right"], default=None,
                     help="hint: the needle enters at the left (going down-right) or the right (default: no hint)")
@@ -648,11 +597,16 @@ def build_parser() -> argparse.ArgumentParser:
         "evaluate",
         help="accuracy against a ground-truth file",
         description="Run the localizer on every image of TRUTH.json and print the detection rate, RMS/median "
-        "angle error, RMS/median tip error (px and mm) and no-needle frames rejected.",
+        "angle error, RMS/median tip error (px and mm) and no-needle frames rejected. A sequence truth "
+        "file (a 'frames' list, data/sequence/truth.json) is tracked instead (needleloc track) and "
+        "scored: per-frame error, RMS and largest error from the first detection on, first detection.",
     )
     ep.add_argument("truth", metavar="TRUTH.json", help="ground-truth file (image paths relative to its folder)")
     ep.add_argument("--pixel-mm", type=_positive_float, default=None, metavar="MM", help="mm per px (default: the file's pixel_mm)")
     ep.add_argument("--json", action="store_true", help="one JSON object with the summary and the per-image rows")
+    ep.add_argument("--measure", choices=["locate", "difference"], default="locate",
+                    help="a sequence truth file is tracked (needleloc track): with the single-frame "
+                    "localizer (default) or the difference to the first frame")
     ep.add_argument("--quiet", action="store_true", help="no progress bar on stderr")
     ep.set_defaults(func=cmd_evaluate)
 
@@ -675,7 +629,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="bins of the pipelined run (section 5.3; default 2 for a 2-core machine; "
                     "0: no pipelined run)")
     bp.add_argument("--backend", choices=["process", "thread"], default="process",
-                    help="workers of the pipelined run: one process per bin (default, needs fork; the "
+                    help="workers of the pipelined run: one process per bin (default, started by forkserver; the "
                     "thread variant is timed too) or one thread per bin only")
     bp.set_defaults(func=cmd_bench)
 

@@ -29,6 +29,27 @@ Metrics (over the images that could be read):
 The source's figures (vs an optical tracker of 1 mm / 1 deg accuracy, on real
 images): RMS insertion angle 2.29 deg over 54 images, RMS tip 1.17 mm over
 38 images; :meth:`EvaluationReport.summary` prints them beside ours.
+
+Sequences (tracking)
+--------------------
+A *sequence* truth file (``data/sequence/truth.json``, written by
+``data/generate_sequence.py``: ``fps``, ``pixel_mm`` and a ``frames`` list
+with ``frame``, ``image``, ``needle``, ``visible``, ``tip`` and
+``inserted_mm``) is scored by tracking it (:func:`evaluate_sequence`, the
+tracker of :mod:`needleloc.track`) or from a track already made
+(:func:`score_track`); :func:`is_sequence_truth` tells the two kinds of file
+apart. :class:`SequenceReport` has one row per frame (true, measured and
+filtered tip, the filtered error in mm, the tracker's decision) and:
+
+* ``first_detection``: the first frame with a needle and a filtered tip, and the shaft
+  in the image then (``inserted_mm``, the tip's distance past the entry
+  point); the target: at most 5 mm of shaft, or the needle's first frame
+  when it already shows more;
+* ``rms_mm`` / ``max_mm``: the filtered tip's RMS and largest error over
+  *every* frame with a needle from the first detection on, the out-of-plane
+  frames included (targets 0.5 and 1.5 mm); ``raw_rms_mm`` over the accepted
+  measurements;
+* ``n_false``: frames without a needle that have a filtered tip.
 """
 
 from __future__ import annotations
@@ -54,7 +75,17 @@ __all__ = [
     "EvaluationReport",
     "evaluate",
     "SOURCE_FIGURES",
+    "is_sequence_truth",
+    "SequenceRow",
+    "SequenceReport",
+    "score_track",
+    "evaluate_sequence",
+    "SEQUENCE_TARGETS",
 ]
+
+#: Targets of the tracker on a sequence (issue 13): filtered RMS and largest error from the first
+#: detection on (mm), shaft in the image at the first detection (mm).
+SEQUENCE_TARGETS = {"rms_mm": 0.5, "max_mm": 1.5, "first_detection_shaft_mm": 5.0}
 
 #: The thesis' accuracy figures (real images vs an optical tracker).
 SOURCE_FIGURES = {
@@ -546,3 +577,273 @@ def evaluate(
         if progress is not None:
             progress(i, n, t.image)
     return EvaluationReport(truth_path=truth.path, pixel_mm=pixel_mm, rows=tuple(rows))
+
+
+# ----------------------------------------------------------------------------- sequences
+def is_sequence_truth(path) -> bool:
+    """Whether ``path`` is a sequence truth file (a ``frames`` list of records with ``frame``)."""
+    try:
+        doc = json.loads(Path(path).read_text())
+    except (OSError, ValueError):
+        return False
+    fr = doc.get("frames") if isinstance(doc, dict) else None
+    return isinstance(fr, list) and bool(fr) and isinstance(fr[0], dict) and "frame" in fr[0]
+
+
+@dataclass(frozen=True)
+class SequenceRow:
+    """One frame of a scored track (px, mm).
+
+    ``error_mm``: filtered tip to true tip (None without either);
+    ``measured_error_mm``: the accepted measurement's.
+    """
+
+    frame: int
+    t_s: float
+    needle: bool
+    visible: bool
+    inserted_mm: float | None
+    true_tip: list | None
+    measured: list | None
+    tip: list | None
+    found: bool
+    decision: str
+    reason: str
+    error_mm: float | None
+    measured_error_mm: float | None
+
+
+@dataclass(frozen=True, eq=False)
+class SequenceReport:
+    """A track scored against a sequence truth file (module docstring)."""
+
+    truth_path: Path | None
+    pixel_mm: float | None
+    measure: str
+    rows: tuple[SequenceRow, ...]
+    #: Difference mode only: why it fell back to the single-frame localizer and from which
+    #: frame on (:class:`needleloc.sequence.DifferenceLocator`), None while it held.
+    fallback: str | None = None
+
+    @property
+    def first_detection(self) -> int | None:
+        """First frame with a needle and a filtered tip (None: never; a tip before the needle
+        enters is a false one, counted in ``n_false``)."""
+        return next((r.frame for r in self.rows if r.tip is not None and r.needle), None)
+
+    @property
+    def first_needle(self) -> int | None:
+        return next((r.frame for r in self.rows if r.needle), None)
+
+    @property
+    def first_detection_shaft_mm(self) -> float | None:
+        k = self.first_detection
+        r = next((r for r in self.rows if r.frame == k), None)
+        return None if r is None else r.inserted_mm
+
+    @property
+    def first_needle_shaft_mm(self) -> float | None:
+        k = self.first_needle
+        r = next((r for r in self.rows if r.frame == k), None)
+        return None if r is None else r.inserted_mm
+
+    def _scored(self) -> list[SequenceRow]:
+        k = self.first_detection
+        if k is None:
+            return []
+        return [r for r in self.rows if r.frame >= k and r.needle]
+
+    def _errs(self) -> list[float]:
+        return [r.error_mm for r in self._scored() if r.error_mm is not None]
+
+    @property
+    def rms_mm(self) -> float | None:
+        return _rms(self._errs())
+
+    @property
+    def max_mm(self) -> float | None:
+        e = self._errs()
+        return max(e) if e else None
+
+    @property
+    def raw_rms_mm(self) -> float | None:
+        return _rms([r.measured_error_mm for r in self.rows if r.found and r.measured_error_mm is not None])
+
+    @property
+    def n_false(self) -> int:
+        return sum(1 for r in self.rows if not r.needle and r.tip is not None)
+
+    def meets_targets(self) -> dict:
+        """Each target of :data:`SEQUENCE_TARGETS`: True / False (None when undefined)."""
+        t = SEQUENCE_TARGETS
+        sh, sh0 = self.first_detection_shaft_mm, self.first_needle_shaft_mm
+        first = None
+        if self.first_needle is not None:
+            first = self.first_detection is not None and sh is not None and (
+                sh <= t["first_detection_shaft_mm"] + 1e-9 or self.first_detection == self.first_needle
+                or (sh0 is not None and sh <= sh0 + 1e-9))
+        return {"rms_mm": None if self.rms_mm is None else self.rms_mm <= t["rms_mm"],
+                "max_mm": None if self.max_mm is None else self.max_mm <= t["max_mm"],
+                "first_detection": first}
+
+    def metrics(self) -> dict:
+        sc = self._scored()
+        return {
+            "n_frames": len(self.rows),
+            "n_needle": sum(r.needle for r in self.rows),
+            "n_invisible": sum(r.needle and not r.visible for r in self.rows),
+            "first_needle": self.first_needle,
+            "first_needle_shaft_mm": self.first_needle_shaft_mm,
+            "first_detection": self.first_detection,
+            "first_detection_shaft_mm": self.first_detection_shaft_mm,
+            "n_scored": len(sc),
+            "n_scored_without_tip": sum(r.error_mm is None for r in sc),
+            "rms_mm": self.rms_mm,
+            "max_mm": self.max_mm,
+            "raw_rms_mm": self.raw_rms_mm,
+            "n_accepted": sum(r.found for r in self.rows),
+            "n_rejected": sum(r.decision == "rejected" for r in self.rows),
+            "n_false": self.n_false,
+            "measure": self.measure,
+            "fallback": self.fallback,
+            "pixel_mm": self.pixel_mm,
+            "targets": dict(SEQUENCE_TARGETS),
+            "meets_targets": self.meets_targets(),
+        }
+
+    def to_dict(self) -> dict:
+        """``{"truth": path, "summary": metrics(), "frames": [rows]}``."""
+        return {"truth": None if self.truth_path is None else str(self.truth_path),
+                "summary": self.metrics(), "frames": [asdict(r) for r in self.rows]}
+
+    def summary(self) -> str:
+        """Human-readable summary, the targets beside."""
+        m = self.metrics()
+
+        def f(v, nd=2, unit=" mm"):
+            return "n/a" if v is None else f"{v:.{nd}f}{unit}"
+
+        ok = m["meets_targets"]
+
+        def mark(v):
+            return "" if v is None else ("  (target met)" if v else "  (target MISSED)")
+
+        name = self.truth_path if self.truth_path is not None else "track"
+        lines = [f"Tracking evaluation of {name} ({m['n_frames']} frames, {m['n_needle']} with a "
+                 f"needle, {m['n_invisible']} of them out of plane; measure: {self.measure or 'locate'})"]
+        if m["first_detection"] is None:
+            lines.append("  first detection:        never")
+        else:
+            lines.append(f"  first detection:        frame {m['first_detection']}, "
+                         f"{f(m['first_detection_shaft_mm'], 1)} of shaft in the image (the needle's "
+                         f"first frame {m['first_needle']}: {f(m['first_needle_shaft_mm'], 1)}; "
+                         f"target <= {SEQUENCE_TARGETS['first_detection_shaft_mm']:g} mm)"
+                         + mark(ok["first_detection"]))
+        lines.append(f"  filtered tip RMS:       {f(m['rms_mm'], 3)} over the {m['n_scored']} needle frames "
+                     f"from the first detection on (target <= {SEQUENCE_TARGETS['rms_mm']:g} mm)"
+                     + mark(ok["rms_mm"]))
+        lines.append(f"  largest filtered error: {f(m['max_mm'], 3)} (target <= {SEQUENCE_TARGETS['max_mm']:g} mm)"
+                     + mark(ok["max_mm"]))
+        lines.append(f"  measurements:           {m['n_accepted']} accepted (raw RMS {f(m['raw_rms_mm'], 3)}), "
+                     f"{m['n_rejected']} rejected; {m['n_false']} no-needle frames with a tip")
+        if self.fallback:
+            lines.append(f"  difference mode:        fell back to the single-frame localizer {self.fallback}")
+        return "\n".join(lines)
+
+
+def _truth_sequence(truth):
+    from needleloc.track import load_sequence
+
+    if isinstance(truth, dict):
+        return truth, None
+    p = Path(truth)
+    try:
+        return load_sequence(p), (p if p.is_file() else p / "truth.json")
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise TruthFileError(f"{p}: not a sequence truth file ({type(exc).__name__}: {exc})") from None
+
+
+def score_track(records, truth, *, pixel_mm: float | None = None, measure: str = "") -> SequenceReport:
+    """Score a track (:class:`needleloc.track.TrackRecord` s) against a sequence truth.
+
+    Parameters
+    ----------
+    records : sequence of TrackRecord
+        One per frame, in order (fewer than the truth's frames: the rest unscored).
+    truth : path or dict
+        A sequence truth file or folder, or :func:`needleloc.track.load_sequence`'s dict.
+    pixel_mm : float or None
+        mm per px (default: the truth's, else 0.06).
+    measure : str
+        A label for the report.
+
+    Returns
+    -------
+    SequenceReport
+    """
+    seq, path = _truth_sequence(truth)
+    px = float(pixel_mm if pixel_mm is not None else (seq.get("pixel_mm") or 0.06))
+    rows = []
+    n = min(len(records), len(seq["tips"]))
+    for k in range(n):
+        r = records[k]
+        tt = seq["tips"][k]
+        has = bool(seq["needle"][k]) and bool(np.all(np.isfinite(tt)))
+        err = (float(np.hypot(*(np.asarray(r.tip) - tt))) * px) if (has and r.tip is not None) else None
+        merr = (float(np.hypot(*(np.asarray(r.measured) - tt))) * px
+                if (has and r.measured is not None) else None)
+        ins = seq.get("inserted_mm")
+        ins = None if ins is None or not np.isfinite(ins[k]) else float(ins[k])
+        rows.append(SequenceRow(
+            frame=int(r.frame), t_s=float(r.t_s), needle=bool(seq["needle"][k]),
+            visible=bool(seq["visible"][k]), inserted_mm=ins,
+            true_tip=[float(v) for v in tt] if has else None,
+            measured=None if r.measured is None else [float(v) for v in r.measured],
+            tip=None if r.tip is None else [float(v) for v in r.tip], found=bool(r.found),
+            decision=str(getattr(r, "decision", "")), reason=str(r.reason or ""),
+            error_mm=err, measured_error_mm=merr))
+    return SequenceReport(truth_path=path, pixel_mm=px, measure=measure, rows=tuple(rows))
+
+
+def evaluate_sequence(truth, *, measure: str = "locate", locate_fn=None, settings=None,
+                      pixel_mm: float | None = None, progress: Callable | None = None) -> SequenceReport:
+    """Track a sequence truth file's frames (:func:`needleloc.track.iter_track`) and score them.
+
+    Parameters
+    ----------
+    truth : path
+        A sequence truth file (or its folder).
+    measure : {"locate", "difference"}
+    locate_fn : callable or None
+        The localizer (default: the tracker's).
+    settings : needleloc.track.TrackerSettings or None
+    pixel_mm : float or None
+        Default: the truth file's.
+    progress : callable or None
+        ``progress(i, n, name)`` after each frame.
+
+    Returns
+    -------
+    SequenceReport
+    """
+    from needleloc.track import DEFAULT_TRACKER, iter_track
+
+    seq, path = _truth_sequence(truth)
+    px = pixel_mm if pixel_mm is not None else seq.get("pixel_mm")
+    if locate_fn is None and measure == "difference":
+        from needleloc.sequence import DifferenceLocator
+
+        locate_fn = DifferenceLocator()          # kept, to report its fallback
+    recs = []
+    n = len(seq["paths"])
+    for rec in iter_track(seq["paths"], fps=seq["fps"], pixel_mm=px, locate_fn=locate_fn,
+                          measure=measure, settings=DEFAULT_TRACKER if settings is None else settings):
+        recs.append(rec)
+        if progress is not None:
+            progress(len(recs), n, Path(seq["paths"][rec.frame]).name)
+    rep = score_track(recs, seq, pixel_mm=px, measure=measure)
+    fb = getattr(locate_fn, "fallback_reason", None)
+    if fb:
+        fb = f"from frame {getattr(locate_fn, 'fallback_frame', '?')} on: {fb}"
+    return SequenceReport(truth_path=path, pixel_mm=rep.pixel_mm, measure=measure, rows=rep.rows,
+                          fallback=fb or None)

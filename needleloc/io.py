@@ -40,11 +40,28 @@ the channel order given by ``channel_order`` ("bgr", as returned by
 ``(H, W, 4)`` drops the alpha channel first (BGRA / RGBA). The intensity
 scaling above is applied to the colour channels jointly, before the grey
 conversion.
+
+DICOM ultrasound (:func:`read_dicom`)
+-------------------------------------
+Single- and multi-frame DICOM files (pydicom) give their frames as uint8
+grey images: MONOCHROME2 as is, MONOCHROME1 inverted, RGB with the BT.601
+weights above, YBR_FULL / YBR_FULL_422 / YBR_* through pydicom's conversion
+to RGB (whose BT.601 grey is the file's luma Y); more than 8 bits stored are
+scaled over the stored range. The frame times come from the header
+(``FrameTimeVector``, ``FrameTime``, ``CineRate`` or
+``RecommendedDisplayFrameRate``, in that order), the pixel spacing from the
+Sequence of Ultrasound Regions (``PhysicalDeltaX`` / ``PhysicalDeltaY`` of
+the largest 2-D region, in cm), else from ``PixelSpacing``; a region
+without physical units (or without square pixels) is a clear
+:class:`ImageReadError` when the spacing is needed. :func:`read_image`
+reads a single-frame DICOM file too.
 """
 
 from __future__ import annotations
 
+import math
 import os
+from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
@@ -57,7 +74,19 @@ __all__ = [
     "as_gray_u8",
     "read_image",
     "constant_image_reason",
+    "DicomFrames",
+    "read_dicom",
+    "is_dicom",
+    "DICOM_SUFFIXES",
+    "US_UNITS",
 ]
+
+#: File suffixes taken as DICOM (besides files with the ``DICM`` preamble marker).
+DICOM_SUFFIXES = (".dcm", ".dicom", ".dic")
+
+#: PhysicalUnitsX/YDirection codes of the Sequence of Ultrasound Regions (DICOM PS3.3 C.8.5.5.1.15).
+US_UNITS = {0: "none", 1: "percent", 2: "dB", 3: "cm", 4: "seconds", 5: "hertz", 6: "dB/seconds",
+            7: "cm/sec", 8: "cm^2", 9: "cm^2/sec", 10: "cm^3", 11: "cm^3/sec", 12: "degrees"}
 
 #: Smallest accepted image side (px): a smaller image cannot hold a needle
 #: together with the 7 x 7 median and the Gabor kernel of the localizer.
@@ -249,13 +278,20 @@ def read_image(path, *, rescale: str = "dtype", channel_order: str = "bgr") -> n
     ImageReadError
         Missing file, directory, unreadable (permissions), empty, not an
         image OpenCV can decode, or an image that :func:`as_gray_u8` refuses
-        (e.g. too small); the message names the file and the cause.
+        (e.g. too small); the message names the file and the cause. A
+        single-frame DICOM file is read with :func:`read_dicom`.
     """
     p = Path(path)
     if not p.exists():
         raise ImageReadError(f"{p}: no such file")
     if p.is_dir():
         raise ImageReadError(f"{p}: is a directory, not an image file")
+    if is_dicom(p):
+        d = read_dicom(p, need_spacing=False)
+        if d.n_frames != 1:
+            raise ImageReadError(f"{p}: a multi-frame DICOM file ({d.n_frames} frames): read it with "
+                                 f"needleloc.io.read_dicom")
+        return d.frames[0]
     try:
         data = p.read_bytes()
     except OSError as exc:
@@ -301,3 +337,220 @@ def constant_image_reason(img: np.ndarray) -> str | None:
         v = int(vmin) if float(vmin).is_integer() else float(vmin)
         return f"constant image (all {v})"
     return None
+
+
+# ----------------------------------------------------------------------------- DICOM
+def is_dicom(path) -> bool:
+    """Whether ``path`` is a DICOM file: a :data:`DICOM_SUFFIXES` suffix or the ``DICM`` marker."""
+    p = Path(path)
+    if p.suffix.lower() in DICOM_SUFFIXES:
+        return True
+    try:
+        with open(p, "rb") as f:
+            head = f.read(132)
+    except OSError:
+        return False
+    return len(head) == 132 and head[128:132] == b"DICM"
+
+
+@dataclass(frozen=True, eq=False)
+class DicomFrames:
+    """The frames of a DICOM file (:func:`read_dicom`).
+
+    Attributes
+    ----------
+    path : str
+    frames : ndarray (n, H, W) uint8
+        Grey frames (module docstring: the conversions).
+    pixel_mm : float or None
+        Square pixel size (mm per px); None when unknown (``spacing_error`` says why).
+    pixel_spacing_mm : (float, float) or None
+        ``(dx, dy)`` (mm per px along x = column and y = row).
+    spacing_source : str
+        ``"SequenceOfUltrasoundRegions"``, ``"PixelSpacing"`` or ``"none"``.
+    spacing_error : str or None
+        Why there is no usable pixel size.
+    frame_times_s : ndarray (n,) or None
+        Time of each frame from the first (s); None when the header has none.
+    fps : float or None
+        ``1 / median frame interval`` (frames/s).
+    photometric : str
+        PhotometricInterpretation of the file.
+    region : (int, int, int, int) or None
+        ``(x0, y0, x1, y1)`` px of the ultrasound region the spacing came from.
+    """
+
+    path: str
+    frames: np.ndarray
+    pixel_mm: float | None
+    pixel_spacing_mm: tuple | None
+    spacing_source: str
+    spacing_error: str | None
+    frame_times_s: np.ndarray | None
+    fps: float | None
+    photometric: str
+    region: tuple | None = None
+
+    @property
+    def n_frames(self) -> int:
+        return int(self.frames.shape[0])
+
+
+def _dicom_spacing(ds, name):
+    """(dx, dy, source, region, error) from the US regions or PixelSpacing."""
+    regions = ds.get("SequenceOfUltrasoundRegions")
+    if regions:
+        best, area = None, -1.0
+        for r in regions:
+            fmt = int(r.get("RegionSpatialFormat", 0) or 0)
+            x0, y0 = int(r.get("RegionLocationMinX0", 0)), int(r.get("RegionLocationMinY0", 0))
+            x1, y1 = int(r.get("RegionLocationMaxX1", 0)), int(r.get("RegionLocationMaxY1", 0))
+            a = float(max(x1 - x0 + 1, 0) * max(y1 - y0 + 1, 0))
+            key = (fmt == 1, a)                     # a 2-D tissue image first, then the largest
+            if best is None or key > (int(best.get("RegionSpatialFormat", 0) or 0) == 1, area):
+                best, area = r, a
+        r = best
+        box = (int(r.get("RegionLocationMinX0", 0)), int(r.get("RegionLocationMinY0", 0)),
+               int(r.get("RegionLocationMaxX1", 0)), int(r.get("RegionLocationMaxY1", 0)))
+        ux = int(r.get("PhysicalUnitsXDirection", 0) or 0)
+        uy = int(r.get("PhysicalUnitsYDirection", 0) or 0)
+        if ux != 3 or uy != 3:
+            return None, None, "SequenceOfUltrasoundRegions", box, (
+                f"{name}: the ultrasound region {box} has no physical units of length "
+                f"(PhysicalUnitsXDirection = {ux:#06x} {US_UNITS.get(ux, 'unknown')}, "
+                f"PhysicalUnitsYDirection = {uy:#06x} {US_UNITS.get(uy, 'unknown')}; cm = 0x0003 "
+                f"is needed): its pixel size is unknown; give it (--pixel-mm)")
+        try:
+            dx, dy = 10.0 * float(r.PhysicalDeltaX), 10.0 * float(r.PhysicalDeltaY)
+        except (AttributeError, TypeError, ValueError):
+            return None, None, "SequenceOfUltrasoundRegions", box, (
+                f"{name}: the ultrasound region {box} has no PhysicalDeltaX / PhysicalDeltaY")
+        return abs(dx), abs(dy), "SequenceOfUltrasoundRegions", box, None
+    ps = ds.get("PixelSpacing")
+    if ps is not None and len(ps) == 2:
+        dy, dx = float(ps[0]), float(ps[1])       # row spacing, column spacing (mm)
+        return dx, dy, "PixelSpacing", None, None
+    return None, None, "none", None, (
+        f"{name}: no pixel spacing in the header (neither a Sequence of Ultrasound Regions with "
+        f"physical units nor PixelSpacing); give it (--pixel-mm)")
+
+
+def _dicom_times(ds, n):
+    """(frame times from the first frame in s, or None; fps or None)."""
+    ftv = ds.get("FrameTimeVector")
+    if ftv is not None and n > 1 and len(ftv) in (n, n - 1):
+        inc = np.asarray([float(v) for v in ftv], float) / 1e3
+        if len(inc) == n:
+            inc = inc[1:]                          # the first increment is 0 (the first frame)
+        if np.all(inc > 0):
+            t = np.concatenate([[0.0], np.cumsum(inc)])
+            return t, float(1.0 / np.median(inc))
+    ft = ds.get("FrameTime")
+    if ft is not None and float(ft) > 0:
+        dt = float(ft) / 1e3
+        return np.arange(n) * dt, 1.0 / dt
+    for key in ("CineRate", "RecommendedDisplayFrameRate"):
+        v = ds.get(key)
+        if v is not None and float(v) > 0:
+            return np.arange(n) / float(v), float(v)
+    return None, None
+
+
+def read_dicom(path, *, need_spacing: bool = True) -> DicomFrames:
+    """Read the frames, frame times and pixel spacing of a DICOM (ultrasound) file.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        A single- or multi-frame DICOM file (pydicom).
+    need_spacing : bool
+        Raise when the header gives no usable square pixel size (a region
+        without physical units, non-square pixels, none at all); False: give
+        ``pixel_mm=None`` and the reason in ``spacing_error``.
+
+    Returns
+    -------
+    DicomFrames
+
+    Raises
+    ------
+    ImageReadError
+        Missing file, not a DICOM file, no or undecodable pixel data, an
+        unsupported layout, or (``need_spacing``) no pixel size; the message
+        names the file and the cause.
+    """
+    p = Path(path)
+    if not p.exists():
+        raise ImageReadError(f"{p}: no such file")
+    if p.is_dir():
+        raise ImageReadError(f"{p}: is a directory, not a DICOM file")
+    try:
+        import pydicom
+        from pydicom.errors import InvalidDicomError
+    except ImportError as exc:  # pragma: no cover - a dependency
+        raise ImageReadError(f"{p}: reading DICOM needs pydicom ({exc})") from None
+    try:
+        ds = pydicom.dcmread(str(p))
+    except InvalidDicomError as exc:
+        raise ImageReadError(f"{p}: not a DICOM file ({exc})") from None
+    except (OSError, EOFError, ValueError, TypeError, KeyError) as exc:
+        raise ImageReadError(f"{p}: cannot be read as DICOM ({type(exc).__name__}: {exc})") from None
+    if "PixelData" not in ds and "FloatPixelData" not in ds and "DoubleFloatPixelData" not in ds:
+        raise ImageReadError(f"{p}: a DICOM file without pixel data")
+    try:
+        arr = ds.pixel_array
+    except Exception as exc:  # noqa: BLE001 - pydicom raises many kinds for undecodable data
+        raise ImageReadError(f"{p}: the pixel data cannot be decoded ({type(exc).__name__}: {exc})") from None
+    arr = np.asarray(arr)
+    n = int(ds.get("NumberOfFrames", 1) or 1)
+    spp = int(ds.get("SamplesPerPixel", 1) or 1)
+    photometric = str(ds.get("PhotometricInterpretation", "MONOCHROME2"))
+    if n == 1:
+        arr = arr[None]
+    want = 4 if spp > 1 else 3
+    if arr.ndim != want or arr.shape[0] != n or (spp > 1 and arr.shape[-1] != spp):
+        raise ImageReadError(f"{p}: pixel data of shape {arr.shape} does not match {n} frame(s) of "
+                             f"{spp} sample(s) per pixel")
+    bits = int(ds.get("BitsStored", arr.dtype.itemsize * 8) or arr.dtype.itemsize * 8)
+    signed = int(ds.get("PixelRepresentation", 0) or 0) == 1
+    if arr.dtype.kind == "f":
+        lo, hi = float(arr.min()), float(arr.max())
+        a = (arr - lo) * (255.0 / (hi - lo)) if hi > lo else np.zeros_like(arr)
+    elif arr.dtype == np.uint8 and not signed:
+        a = arr
+    else:
+        lo = -(2 ** (bits - 1)) if signed else 0
+        hi = 2 ** (bits - 1) - 1 if signed else 2 ** bits - 1
+        a = (arr.astype(np.float64) - lo) * (255.0 / (hi - lo))
+    a = np.clip(np.rint(a), 0, 255).astype(np.uint8) if a.dtype != np.uint8 else a
+    if photometric == "MONOCHROME1":
+        a = 255 - a
+    if spp > 1 and photometric not in ("RGB",) and not photometric.startswith("YBR"):
+        raise ImageReadError(f"{p}: PhotometricInterpretation {photometric} is not supported "
+                             "(MONOCHROME1/2, RGB, YBR_*)")
+    out = []
+    for k in range(n):
+        f = a[k]
+        try:
+            # pydicom gives YBR_* pixel data converted to RGB: its BT.601 grey is the luma Y
+            out.append(as_gray_u8(f, name=f"{p} frame {k}", channel_order="rgb"))
+        except (ValueError, TypeError) as exc:
+            raise ImageReadError(str(exc)) from None
+    frames = np.stack(out)
+    dx, dy, source, region, err = _dicom_spacing(ds, str(p))
+    px = None
+    if err is None and dx is not None:
+        if not (dx > 0 and dy > 0 and math.isfinite(dx) and math.isfinite(dy)):
+            err = f"{p}: the pixel spacing ({dx:g} x {dy:g} mm) is not a positive size"
+        elif abs(dx - dy) > 0.01 * 0.5 * (dx + dy):
+            err = (f"{p}: the pixels are not square ({dx:.4g} x {dy:.4g} mm per px, x by y): resample "
+                   f"the frames to square pixels first")
+        else:
+            px = 0.5 * (dx + dy)
+    if err is not None and need_spacing:
+        raise ImageReadError(err)
+    times, fps = _dicom_times(ds, n)
+    return DicomFrames(path=str(p), frames=frames, pixel_mm=px,
+                       pixel_spacing_mm=None if dx is None else (float(dx), float(dy)),
+                       spacing_source=source, spacing_error=err, frame_times_s=times, fps=fps,
+                       photometric=photometric, region=region)

@@ -12,10 +12,14 @@ Run ``python -m needleloc.mainjob --out out``. It writes, under the output folde
 - ``phantom/``    the phantom planner (:func:`phantomkit.demo.run`);
 - ``tracking/``   the Kalman tip tracker on ``data/sequence`` (``measure="difference"``):
                   ``track.csv`` (one row per frame: measured, filtered and true tip, px,
-                  and the filtered tip's error, mm), ``errors.json``
+                  the filtered tip's error, mm, and the tracker's decision), ``errors.json``
                   (:func:`needleloc.track.track_errors` for the difference measure and, for
-                  comparison, the single-frame localizer) and ``tracked.gif`` (every frame,
-                  measured tip red, filtered tip green, truth magenta);
+                  comparison, the single-frame localizer), ``tracked.gif`` (every frame at
+                  full resolution: measured tip red, filtered tip green, truth magenta, the
+                  gate's decision) and ``sequences.json`` / ``sequences.txt``: data/sequence
+                  and the unseen sequences ``data/sequence_*`` scored with both measures
+                  (:func:`needleloc.evaluate.evaluate_sequence`: RMS, largest error, first
+                  detection, beside the targets);
 - ``bench/bench.json``  ``needleloc bench --json`` (per-stage times, the reference budget,
                   the bin-packed pipeline);
 - ``notebooks/NN_*.html``  every teaching notebook executed (in a temporary copy, so the
@@ -63,6 +67,7 @@ EVAL_SETS = (("real/needle", "real"), ("real/no-needle", "real"), ("hybrid/eval"
              ("realistic/artefacts_eval", "eval"))
 
 __all__ = ["run", "main", "run_notebooks", "track_part", "write_gif", "bench_part",
+           "sequences_part", "unseen_sequences",
            "evaluation_part", "format_evaluation", "summary_rows", "format_summary", "SOURCE", "EVAL_SETS"]
 
 
@@ -149,7 +154,7 @@ def track_part(out: Path, sequence: Path = SEQUENCE, *, compare_locate: bool = T
         w = csv.writer(fh)
         w.writerow(["frame", "t_s", "image", "needle", "visible", "found", "gated",
                     "measured_x_px", "measured_y_px", "tip_x_px", "tip_y_px",
-                    "true_x_px", "true_y_px", "error_mm", "reason"])
+                    "true_x_px", "true_y_px", "error_mm", "decision", "reason"])
         for r, tt, nd, vis in zip(recs, seq["tips"], seq["needle"], seq["visible"]):
             def xy(p):
                 return ["", ""] if p is None else [f"{p[0]:.3f}", f"{p[1]:.3f}"]
@@ -160,7 +165,7 @@ def track_part(out: Path, sequence: Path = SEQUENCE, *, compare_locate: bool = T
             w.writerow([r.frame, f"{r.t_s:.6f}", r.image or "", int(bool(nd)), int(bool(vis)),
                         int(r.found), int(r.gated), *xy(r.measured), *xy(r.tip),
                         *(["", ""] if true[0] is None else [f"{true[0]:.3f}", f"{true[1]:.3f}"]),
-                        err, r.reason])
+                        err, r.decision, r.reason])
     f_err = folder / "errors.json"
     f_err.write_text(json.dumps({"sequence": str(sequence), "n_frames": len(recs), "fps": seq["fps"],
                                  "pixel_mm": px, "seconds": round(secs, 3),
@@ -169,60 +174,51 @@ def track_part(out: Path, sequence: Path = SEQUENCE, *, compare_locate: bool = T
                 files=[f_csv, f_err])
 
 
-def write_gif(path: Path, records, seq, *, scale: float = 0.5, fps: float | None = None) -> Path:
-    """Animated GIF of a tracked sequence: one GIF frame per sequence frame.
+def write_gif(path: Path, records, seq, *, fps: float | None = None) -> Path:
+    """Animated GIF of a tracked sequence: one GIF frame per sequence frame, at full resolution.
 
-    Each frame is the B-mode image (downscaled by ``scale``) with the truth
-    (magenta cross), the measured tip (red cross, when there is one) and the
-    Kalman-filtered tip (green circle) drawn, and the frame number. Written
-    with Pillow (shipped with matplotlib); loops forever.
+    :func:`needleloc.track.write_track_gif`: each frame is the B-mode image with
+    the truth (magenta ``+``), the measured tip (red ``x``, orange when the
+    tracker rejected it), the prediction (blue dot) and the Kalman-filtered
+    tip (green circle), the tracker's decision and the error in mm.
     """
-    from PIL import Image, ImageDraw
-
-    from needleloc.io import read_image
+    from needleloc.track import write_track_gif
 
     if not records:
         raise ValueError("no records to draw")
     fps = float(seq.get("fps") or 30.0) if fps is None else float(fps)
-    # a fixed palette: 60 greys for the image and pure colours for the markers (an adaptive
-    # palette of a speckle image would map the few coloured pixels to grey)
-    marks = [(255, 0, 255), (255, 40, 40), (0, 230, 0), (255, 255, 255)]
-    greys = [round(255 * i / 59) for i in range(60)]
-    pal = Image.new("P", (1, 1))
-    pal.putpalette([c for g in greys for c in (g, g, g)] + [c for m in marks for c in m] + [0] * (3 * 192))
-    frames = []
-    for r, p, tt in zip(records, seq["paths"], seq["tips"]):
-        img = read_image(p)
-        h, w = img.shape
-        im = Image.fromarray(img).convert("RGB")
-        if scale != 1.0:
-            im = im.resize((max(1, round(w * scale)), max(1, round(h * scale))), Image.BILINEAR)
-        d = ImageDraw.Draw(im)
-        k = 5
+    return write_track_gif(path, seq["paths"][:len(records)], records,
+                           truth_tips=seq["tips"][:len(records)], pixel_mm=seq.get("pixel_mm"), fps=fps)
 
-        def cross(pt, col):
-            x, y = pt[0] * scale, pt[1] * scale
-            d.line([(x - k, y - k), (x + k, y + k)], fill=col, width=2)
-            d.line([(x - k, y + k), (x + k, y - k)], fill=col, width=2)
 
-        if np.all(np.isfinite(tt)):
-            x, y = tt[0] * scale, tt[1] * scale
-            d.line([(x - k - 2, y), (x + k + 2, y)], fill=(255, 0, 255), width=2)
-            d.line([(x, y - k - 2), (x, y + k + 2)], fill=(255, 0, 255), width=2)
-        if r.measured is not None:
-            cross(r.measured, (255, 40, 40))
-        if r.tip is not None:
-            x, y = r.tip[0] * scale, r.tip[1] * scale
-            d.ellipse([(x - k - 1, y - k - 1), (x + k + 1, y + k + 1)], outline=(0, 230, 0), width=2)
-        d.rectangle([(0, 0), (im.width, 14)], fill=(0, 0, 0))
-        d.text((3, 1), f"frame {r.frame:3d}  truth +  measured x  filtered o"
-               + ("" if r.found else "  (no measurement)"), fill=(255, 255, 255))
-        frames.append(im.quantize(palette=pal, dither=Image.Dither.NONE))
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    frames[0].save(path, save_all=True, append_images=frames[1:], duration=round(1000.0 / fps),
-                   loop=0, optimize=False, disposal=1)
-    return path
+def unseen_sequences(data: Path = ROOT / "data") -> list[Path]:
+    """The folders ``data/sequence_*`` that hold a ``truth.json``: the unseen tracking
+    sequences (never tuned on), scored by :func:`sequences_part`."""
+    return sorted(p for p in Path(data).glob("sequence_*") if (p / "truth.json").is_file())
+
+
+def sequences_part(out: Path, sequences=None) -> list[dict]:
+    """Score the tracker on ``data/sequence`` and every unseen sequence, both measures.
+
+    Writes ``tracking/sequences.json`` (one entry per sequence and measure:
+    :meth:`needleloc.evaluate.SequenceReport.metrics`) and
+    ``tracking/sequences.txt`` (their summaries, the targets beside).
+    """
+    from needleloc.evaluate import evaluate_sequence
+
+    seqs = [SEQUENCE] + unseen_sequences() if sequences is None else [Path(p) for p in sequences]
+    rows, texts = [], []
+    for d in seqs:
+        for measure in ("locate", "difference"):
+            rep = evaluate_sequence(d / "truth.json", measure=measure)
+            rows.append(dict(sequence=str(d.relative_to(ROOT)) if d.is_relative_to(ROOT) else str(d),
+                             measure=measure, metrics=rep.metrics()))
+            texts.append(rep.summary())
+    folder = Path(out) / "tracking"
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / "sequences.json").write_text(json.dumps(rows, indent=1) + "\n")
+    (folder / "sequences.txt").write_text("\n\n".join(texts) + "\n")
+    return rows
 
 
 # ----------------------------------------------------------------------------- bench
@@ -414,6 +410,16 @@ def run(out: Path, *, skip_notebooks: bool = False, skip_bench: bool = False, be
         print(f"-> {out / 'tracking'}/track.csv, errors.json")
         return tr
 
+    def sequences():
+        rows = sequences_part(out)
+        for r in rows:
+            m = r["metrics"]
+            print(f"  {r['sequence']:<22} {r['measure']:<10} RMS {_f(m['rms_mm'], 3)} mm, max "
+                  f"{_f(m['max_mm'], 3)} mm, first detection frame {m['first_detection']} "
+                  f"({_f(m['first_detection_shaft_mm'], 1)} mm of shaft)")
+        print(f"-> {out / 'tracking'}/sequences.json, sequences.txt")
+        return rows
+
     def gif():
         tr = res["tracking"]
         if tr is None:
@@ -455,6 +461,7 @@ def run(out: Path, *, skip_notebooks: bool = False, skip_bench: bool = False, be
     part("phantom planner", phantom)
     res["tracking"] = part("tracking (data/sequence)", tracking)
     part("tracked GIF", gif)
+    res["sequences"] = part("tracking, every sequence (data/sequence*)", sequences)
     if skip_bench:
         parts["benchmark"] = None
     else:

@@ -3,7 +3,7 @@
 The localizer is a chain of processing steps, each depending on the output of
 the previous one, so one frame cannot be split across cores. A *sequence* of
 frames can: the steps are packed into ``k`` contiguous bins of about equal
-time, and each bin runs in its own thread on a different frame -- frame
+time, and each bin runs in its own worker on a different frame -- frame
 ``n + 1`` enters bin 1 as soon as frame ``n`` has left it (a pipeline). With
 bins of equal time ``T/k`` a new result comes out every ``T/k`` once the
 pipeline is full, while each frame still takes ``T`` from entry to result
@@ -20,13 +20,13 @@ that run inside OpenCV (or numpy on large arrays) with the lock released
 overlap.
 
 Measured on the project's 2-core machine (``needleloc bench``, 60 frames of
-``data/sequence``, 2 bins of 7.8 and 7.1 ms, ideal speed-up 1.9): one
-*thread* per bin gives 1.16-1.30, because about half of a frame's time holds
-the interpreter lock (the angle refinement's small ``cv2.warpAffine`` calls
-with Python between them, RANSAC, the tip stage and the score); one
-*process* per bin (:class:`ProcessPipeline`) gives 1.62, the same as two
-processes working on independent whole frames (:func:`frame_parallel_ms`,
-1.61-1.65): the ceiling of this machine's two cores on this workload.
+``data/sequence``): one *thread* per bin gives 1.16-1.30 x the sequential
+run, because about half of a frame's time holds the interpreter lock (the
+angle refinement's small ``cv2.warpAffine`` calls with Python between them,
+RANSAC, the tip stage and the score); one *process* per bin
+(:class:`ProcessPipeline`) reaches the ceiling of the machine's two cores on
+this workload, two processes working on independent whole frames
+(:func:`frame_parallel_ms`), measured in the same run.
 
 Pieces
 ------
@@ -38,17 +38,29 @@ Pieces
     packs by hand).
 :func:`run_sequential`
     All stages of each frame, one frame after the other, in the calling thread.
+:func:`run_bin`
+    The loop of one bin's worker -- take a frame, run the bin's stages, hand
+    it on -- shared by both pipelines (a thread's queues or a process's
+    shared-memory rings are its inbox and outbox).
 :class:`Pipeline`
     One worker thread per bin, bounded ``queue.Queue`` s between them, results
     in frame order, clean shutdown.
 :class:`ProcessPipeline`
-    The same with one worker process per bin (``fork``), frames handed on
-    through shared-memory rings (:mod:`needleloc._procpipe`).
+    The same with one worker process per bin, started by ``forkserver`` (or
+    ``spawn``), never forked from the caller, so that no lock held by another
+    thread of the caller can hang a worker; frames handed on through
+    shared-memory rings (:mod:`needleloc._procpipe`). Its stages travel
+    pickled: module-level functions, or a *stage factory* such as
+    :class:`LocalizerStages` (:func:`resolve_stages`).
 :func:`frame_parallel_ms`
     The machine's ceiling: processes on alternate whole frames.
-:func:`localizer_stages`
+:func:`benchmark`
+    The one benchmark of ``needleloc bench``, notebook 06 and the main job:
+    sequential, pipelined (processes and threads) and the ceiling,
+    interleaved per repeat (:class:`BenchResult`).
+:func:`localizer_stages` (from :mod:`needleloc.locate`) / :class:`LocalizerStages`
     The steps of :func:`needleloc.locate.locate` as stages (``locate`` runs
-    exactly these); ``needleloc bench`` packs them and compares the runs.
+    exactly these).
 :func:`summarize`
     Wall time, steady-state ms per frame, throughput and the output intervals
     (the data of Fig. 28) of a list of results from either runner.
@@ -69,9 +81,16 @@ Stages read and add keys. Two keys have a meaning for the runners:
     a buffer that its previous owner is rewriting. :func:`run_sequential`
     needs no copies (one thread, one frame at a time).
 
-An exception raised by a stage is recorded in that frame's result
-(``error``, ``error_stage``, ``traceback``); the frame's remaining stages are
-skipped and the stream goes on with the next frame.
+Errors
+------
+``on_error="raise"`` (the default of every runner): an exception raised by a
+stage ends the run with a :class:`StageError` naming the stage, the frame, the
+worker and carrying the worker's traceback (after the results of the frames
+before it); a worker process that dies ends it with a ``RuntimeError``
+naming the worker, its exit code, the stage it was running and the Python
+traceback it left when it crashed. ``on_error="record"``: the exception is
+recorded in that frame's result (``error``, ``error_stage``, ``traceback``),
+the frame's remaining stages are skipped and the stream goes on.
 """
 
 from __future__ import annotations
@@ -79,8 +98,8 @@ from __future__ import annotations
 import contextlib
 import itertools
 import math
+import os
 import queue
-import shutil
 import threading
 import time
 import traceback as _tb
@@ -92,20 +111,29 @@ import numpy as np
 __all__ = [
     "Stage",
     "FrameResult",
+    "StageError",
     "RunStats",
     "pack_bins",
     "bin_times",
     "validate_bins",
     "run_sequential",
+    "run_bin",
     "Pipeline",
     "ProcessPipeline",
+    "LocalizerStages",
+    "resolve_stages",
     "frame_parallel_ms",
     "localizer_pipeline",
     "summarize",
     "detach_thread_local",
+    "benchmark",
+    "BenchResult",
     "TABLE3_STAGES_MS",
-    "localizer_stages",
+    "ON_ERROR",
 ]
+
+#: What a runner does with a stage's exception (module docstring).
+ON_ERROR = ("raise", "record")
 
 #: Table 3 of the source: stage name -> (mean ms, std ms), C++/OpenCV on a Xeon
 #: E5-2620 at 2 GHz, 640 x 480 frames; in processing order. The stages sum to
@@ -190,17 +218,56 @@ class FrameResult:
         return float(sum(self.stage_ms.values()))
 
 
+class StageError(RuntimeError):
+    """A stage raised: the run ended (``on_error="raise"``).
+
+    Attributes
+    ----------
+    stage : str
+        The stage's name.
+    index : int
+        The frame's index.
+    worker : str
+        Which worker ran it (thread or process, with its pid).
+    traceback : str
+        The worker's formatted traceback.
+    error : BaseException
+        The exception (also ``__cause__``; a RuntimeError with its text when
+        the original could not be pickled across processes).
+    """
+
+    def __init__(self, stage: str, index: int, worker: str, traceback: str, error: BaseException):
+        super().__init__(f"stage {stage!r} failed on frame {index} in {worker}: "
+                         f"{type(error).__name__}: {error}\nworker traceback:\n{traceback}")
+        self.stage, self.index, self.worker = stage, index, worker
+        self.traceback, self.error = traceback, error
+
+    def __reduce__(self):
+        return (StageError, (self.stage, self.index, self.worker, self.traceback, self.error))
+
+
+def _check_on_error(on_error):
+    if on_error not in ON_ERROR:
+        raise ValueError(f"on_error must be one of {ON_ERROR}, got {on_error!r}")
+    return on_error
+
+
 def _new_result(i: int, item) -> FrameResult:
     return FrameResult(index=i, ctx={"frame": item, "index": i})
 
 
-def _run_stages(res: FrameResult, stages: Sequence[Stage]) -> None:
-    """Run ``stages`` on ``res.ctx`` unless the frame failed or is done; times in ``res.stage_ms``."""
+def _run_stages(res: FrameResult, stages: Sequence[Stage], status=None) -> None:
+    """Run ``stages`` on ``res.ctx`` unless the frame failed or is done; times in ``res.stage_ms``.
+
+    ``status``: an object with ``set(name)``, told the stage about to run.
+    """
     ctx = res.ctx
     clock = time.perf_counter
     for st in stages:
         if res.error is not None or ctx.get("done"):
             return
+        if status is not None:
+            status.set(st.name)
         t0 = clock()
         try:
             st.fn(ctx)
@@ -208,6 +275,16 @@ def _run_stages(res: FrameResult, stages: Sequence[Stage]) -> None:
             res.error, res.error_stage = exc, st.name
             res.traceback = "".join(_tb.format_exception(exc))
         res.stage_ms[st.name] = (clock() - t0) * 1e3
+
+
+def _fail_info(b, res: FrameResult, worker: str) -> dict:
+    return dict(stage=res.error_stage, index=res.index, bin=b, worker=worker,
+                traceback=res.traceback, error=res.error)
+
+
+def _raise_fail(info: dict):
+    raise StageError(info["stage"], info["index"], info["worker"], info["traceback"],
+                     info["error"]) from info["error"]
 
 
 def detach_thread_local(ctx: dict) -> None:
@@ -320,12 +397,15 @@ def bin_times(times_ms: Sequence[float], bins: Sequence[Sequence[int]]) -> list[
 
 
 # --------------------------------------------------------------------------- sequential
-def run_sequential(frames: Iterable, stages: Sequence[Stage]) -> Iterator[FrameResult]:
+def run_sequential(frames: Iterable, stages, *, on_error: str = "raise") -> Iterator[FrameResult]:
     """Run all ``stages`` on each frame in turn, in the calling thread (a generator).
 
-    Same results, timing fields and error handling as :class:`Pipeline`.
+    ``stages``: a list of :class:`Stage` or a stage factory (:func:`resolve_stages`).
+    Same results, timing fields and error handling (``on_error``) as
+    :class:`Pipeline`.
     """
-    stages = list(stages)
+    stages = resolve_stages(stages)
+    _check_on_error(on_error)
     clock = time.perf_counter
     for i, item in enumerate(frames):
         res = _new_result(i, item)
@@ -333,11 +413,93 @@ def run_sequential(frames: Iterable, stages: Sequence[Stage]) -> Iterator[FrameR
         _run_stages(res, stages)
         res.t_done = clock()
         res.latency_ms = (res.t_done - res.t_start) * 1e3
+        if res.error is not None and on_error == "raise":
+            _raise_fail(_fail_info(0, res, f"the calling thread (pid {os.getpid()})"))
         yield res
 
 
-# --------------------------------------------------------------------------- pipeline
-_END = object()        # sentinel after the last frame
+# --------------------------------------------------------------------------- the bins' loop
+_END = b"E"            # message kinds (the same as needleloc._procpipe's)
+_FRAME = b"F"
+_ABORT = b"A"
+_FAIL = b"X"
+
+
+def run_bin(b: int, stages: Sequence[Stage], inbox, outbox, *, is_first: bool, is_last: bool,
+            keep_keys=None, detach: bool = False, on_error: str = "raise", status=None,
+            worker: str = "") -> None:
+    """The loop of bin ``b``'s worker, the same for threads and processes.
+
+    ``inbox.get()`` returns ``(kind, obj)`` or None (stopped), ``inbox.done()``
+    frees the message just taken (a process ring's slot), ``outbox.put(kind,
+    obj)`` hands it on (False: stopped). A frame (``kind`` FRAME, obj a
+    :class:`FrameResult`) gets the bin's stages (timed; ``t_start`` in the
+    first bin, ``t_done`` and ``latency_ms`` in the last, whose context is
+    reduced to ``keep_keys``); with ``detach`` its thread-local buffers are
+    copied (:func:`detach_thread_local`). A stage error with ``on_error=
+    "raise"`` becomes a FAIL message (stage, frame, worker, traceback) and ends
+    the loop; END and ABORT (and FAIL from an earlier bin) are passed on and
+    end it too.
+    """
+    clock = time.perf_counter
+    while True:
+        got = inbox.get()
+        if got is None:                                  # stopped
+            return
+        kind, res = got
+        if kind != _FRAME:
+            inbox.done()
+            outbox.put(kind, res)
+            return
+        if is_first:
+            res.t_start = clock()
+        _run_stages(res, stages, status)
+        if status is not None:
+            status.set("(waiting)")
+        if res.error is not None and on_error == "raise":
+            info = _fail_info(b, res, worker)
+            inbox.done()
+            outbox.put(_FAIL, info)
+            return
+        if is_last:
+            res.t_done = clock()
+            res.latency_ms = (res.t_done - res.t_start) * 1e3
+            if keep_keys is not None:
+                res.ctx = {k: v for k, v in res.ctx.items() if k in keep_keys}
+        elif detach:
+            detach_thread_local(res.ctx)
+        ok = outbox.put(_FRAME, res)
+        inbox.done()                   # after the put: res's views into the inbox were copied out
+        if not ok:
+            return
+
+
+class _QueueBox:
+    """A thread's inbox / outbox for :func:`run_bin`: a bounded queue that notices a stop."""
+
+    def __init__(self, q: queue.Queue, stop: threading.Event, poll_s: float, on_done=None):
+        self.q, self.stop, self.poll_s, self.on_done = q, stop, poll_s, on_done
+
+    def get(self):
+        while not self.stop.is_set():
+            try:
+                return self.q.get(timeout=self.poll_s)
+            except queue.Empty:
+                pass
+        return None
+
+    def done(self):
+        if self.on_done is not None:
+            self.on_done()
+
+    def put(self, kind, obj) -> bool:
+        while not self.stop.is_set():
+            try:
+                self.q.put((kind, obj), timeout=self.poll_s)
+                return True
+            except queue.Full:
+                pass
+        return False
 
 
 class _Abort:
@@ -347,9 +509,28 @@ class _Abort:
         self.exc = exc
 
 
+def resolve_stages(stages) -> list:
+    """The list of :class:`Stage` s of ``stages``: a sequence of them, or a *stage factory*.
+
+    A stage factory is a callable without arguments returning the stages (a
+    picklable one, such as :class:`LocalizerStages`, can be sent to a worker
+    process that builds its own stages, closures included).
+    """
+    if isinstance(stages, Stage):
+        raise TypeError("stages must be a sequence of Stage or a stage factory, not one Stage")
+    if callable(stages) and not isinstance(stages, (list, tuple)):
+        out = list(stages())
+    else:
+        out = list(stages)
+    for st in out:
+        if not isinstance(st, Stage):
+            raise TypeError(f"a stage must be a needleloc.pipeline.Stage, got {type(st).__name__}")
+    return out
+
+
 def _stages_and_bins(stages, bins, queue_size):
     """Checked ``(list of stages, bins)`` for a pipeline; ``bins`` may be a count."""
-    stages = list(stages)
+    stages = resolve_stages(stages)
     n = len(stages)
     if n == 0:
         raise ValueError("a pipeline needs at least one stage")
@@ -392,8 +573,8 @@ class Pipeline(_Runner):
 
     Parameters
     ----------
-    stages : sequence of Stage
-        The processing steps in order.
+    stages : sequence of Stage, or a stage factory
+        The processing steps in order (:func:`resolve_stages`).
     bins : list of list of int, or int
         Stage indices of each bin (contiguous, in order, covering all stages;
         e.g. from :func:`pack_bins`), or a number of bins ``k`` (stages split
@@ -409,6 +590,9 @@ class Pipeline(_Runner):
     poll_s : float
         Timeout of the blocking queue operations, so that :meth:`close` is seen
         within that time by a thread waiting on a full or empty queue.
+    on_error : {"raise", "record"}
+        A stage's exception ends the run with a :class:`StageError` (default),
+        or is recorded in its frame's result (module docstring).
 
     Use
     ---
@@ -421,38 +605,22 @@ class Pipeline(_Runner):
     :attr:`stats` holds the :class:`RunStats`.
     """
 
-    def __init__(self, stages: Sequence[Stage], bins, queue_size: int = 2, *,
-                 worker_init: Callable[[], None] | None = None, poll_s: float = 0.05):
+    def __init__(self, stages, bins, queue_size: int = 2, *,
+                 worker_init: Callable[[], None] | None = None, poll_s: float = 0.05,
+                 on_error: str = "raise"):
         self.stages, self.bins = _stages_and_bins(stages, bins, queue_size)
         self.queue_size = int(queue_size)
         self.worker_init = worker_init
         self.poll_s = float(poll_s)
+        self.on_error = _check_on_error(on_error)
         self.max_in_flight = self.queue_size * len(self.bins)
         self.stats: RunStats | None = None
         self._threads: list[threading.Thread] = []
         self._stop = threading.Event()
         self._lock = threading.Lock()
 
-    # ---- blocking helpers that notice close()
-    def _put(self, q: queue.Queue, item, stop: threading.Event) -> bool:
-        while not stop.is_set():
-            try:
-                q.put(item, timeout=self.poll_s)
-                return True
-            except queue.Full:
-                pass
-        return False
-
-    def _get(self, q: queue.Queue, stop: threading.Event):
-        while not stop.is_set():
-            try:
-                return q.get(timeout=self.poll_s)
-            except queue.Empty:
-                pass
-        return None
-
     # ---- threads
-    def _feeder(self, frames, q0, sem, stop):
+    def _feeder(self, frames, box, sem, stop):
         it = iter(frames)
         for i in itertools.count():
             while not sem.acquire(timeout=self.poll_s):
@@ -463,44 +631,29 @@ class Pipeline(_Runner):
             try:
                 item = next(it)
             except StopIteration:
-                self._put(q0, _END, stop)
+                box.put(_END, None)
                 return
             except BaseException as exc:  # noqa: BLE001 - handed to the consumer
-                self._put(q0, _Abort(exc), stop)
+                box.put(_ABORT, _Abort(exc))
                 return
-            if not self._put(q0, _new_result(i, item), stop):
+            if not box.put(_FRAME, _new_result(i, item)):
                 return
 
-    def _worker(self, b, q_in, q_out, stop):
+    def _worker(self, b, box_in, box_out):
         if self.worker_init is not None:
             self.worker_init()
         stages = [self.stages[i] for i in self.bins[b]]
-        first, last = b == 0, b == len(self.bins) - 1
-        clock = time.perf_counter
-        while True:
-            res = self._get(q_in, stop)
-            if res is None:                          # closed
-                return
-            if res is _END or isinstance(res, _Abort):
-                self._put(q_out, res, stop)
-                return
-            if first:
-                res.t_start = clock()
-            _run_stages(res, stages)
-            if last:
-                res.t_done = clock()
-                res.latency_ms = (res.t_done - res.t_start) * 1e3
-            else:
-                detach_thread_local(res.ctx)
-            if not self._put(q_out, res, stop):
-                return
+        run_bin(b, stages, box_in, box_out, is_first=b == 0, is_last=b == len(self.bins) - 1,
+                detach=True, on_error=self.on_error,
+                worker=f"thread pipeline-bin{b} (pid {os.getpid()})")
 
     def map(self, frames: Iterable) -> Iterator[FrameResult]:
         """Process ``frames`` through the bins; yield the results in frame order.
 
         The threads start with the first ``next()``; the input iterator is
         consumed in a feeder thread. An exception raised by the input iterator
-        is re-raised here after the results before it.
+        is re-raised here after the results before it; a stage's (with
+        ``on_error="raise"``) as a :class:`StageError`.
         """
         self._begin()
         self._stop = stop = threading.Event()
@@ -508,9 +661,10 @@ class Pipeline(_Runner):
         nb = len(self.bins)
         qs = [queue.Queue(maxsize=self.queue_size) for _ in range(nb + 1)]
         sem = threading.Semaphore(self.max_in_flight)
-        self._threads = [threading.Thread(target=self._feeder, args=(frames, qs[0], sem, stop),
+        boxes = [_QueueBox(q, stop, self.poll_s) for q in qs]
+        self._threads = [threading.Thread(target=self._feeder, args=(frames, boxes[0], sem, stop),
                                           name="pipeline-feeder", daemon=True)]
-        self._threads += [threading.Thread(target=self._worker, args=(b, qs[b], qs[b + 1], stop),
+        self._threads += [threading.Thread(target=self._worker, args=(b, boxes[b], boxes[b + 1]),
                                            name=f"pipeline-bin{b}", daemon=True) for b in range(nb)]
         t0 = time.perf_counter()
         for th in self._threads:
@@ -518,11 +672,16 @@ class Pipeline(_Runner):
         results = []
         try:
             while True:
-                res = self._get(qs[-1], stop)
-                if res is None or res is _END:
+                got = boxes[-1].get()
+                if got is None:
                     break
-                if isinstance(res, _Abort):
+                kind, res = got
+                if kind == _END:
+                    break
+                if kind == _ABORT:
                     raise res.exc
+                if kind == _FAIL:
+                    _raise_fail(res)
                 # FIFO queues and one thread per bin keep the order
                 assert res.index == len(results), "pipeline out of order"
                 results.append(res)
@@ -548,21 +707,32 @@ class Pipeline(_Runner):
         self._end()
 
 
+#: Seconds a worker process may take to start (the forkserver's fork, the unpickling of its
+#: stages, ``worker_init``) before ``stall_timeout_s`` counts against it.
+STARTUP_TIMEOUT_S = 60.0
+
+
 class ProcessPipeline(_Runner):
     """Bin-packed pipeline with one worker *process* per bin (no shared interpreter lock).
 
     Same use, results and error handling as :class:`Pipeline`; the bins run in
-    processes forked from the caller, and frames move between them through
+    processes started by ``forkserver`` (``spawn`` where there is none), never
+    forked from the caller, and frames move between them through
     shared-memory rings (details and limits in :mod:`needleloc._procpipe`).
     Use it when the stages hold the GIL for a large part of their time (the
     localizer: about half), so that threads cannot overlap them.
 
     Parameters
     ----------
-    stages, bins, queue_size, worker_init, poll_s
-        As for :class:`Pipeline`. ``worker_init`` runs once in each worker
-        process (e.g. ``cv2.setNumThreads(1)``, which then applies to that
-        process only).
+    stages : sequence of Stage, or a stage factory
+        Sent to the workers pickled: stages with module-level functions, or a
+        picklable factory returning the stages (:class:`LocalizerStages`),
+        called once in each worker; anything else is a ``TypeError`` at the
+        construction, naming the stage.
+    bins, queue_size, poll_s, on_error
+        As for :class:`Pipeline`.
+    worker_init : callable or None
+        Runs once in each worker process (must be picklable).
     slot_mb : float
         Capacity of one shared-memory slot (MB): the large arrays of one frame
         context. Arrays that do not fit are pickled through the pipe instead
@@ -576,34 +746,47 @@ class ProcessPipeline(_Runner):
         images back costs a copy per frame in the calling process.
     opencv_threads : int or None
         ``cv2.setNumThreads(opencv_threads)`` at the start of each worker
-        process, before ``worker_init`` (default 1: one bin, one core; it also
-        keeps the worker off the thread pool the parent had before the fork).
+        process, before ``worker_init`` (default 1: one bin, one core).
         ``None`` leaves OpenCV alone.
     stall_timeout_s : float or None
         If no result arrives for this long (s) while the workers are alive,
-        the run stops with a ``RuntimeError`` instead of waiting forever (a
-        worker that deadlocked, e.g. on a lock some other thread of the
-        caller held at the fork). ``None``: wait forever.
+        the run stops with a ``RuntimeError`` (with the workers' stacks)
+        instead of waiting forever. ``None``: wait forever. A worker still
+        starting (its process started, its stages not yet built) is given
+        up to :data:`STARTUP_TIMEOUT_S` more: a forkserver start on a busy
+        machine takes seconds, which is not a stall.
 
     Notes
     -----
-    Stages are inherited by ``fork``, so they need not be picklable, but each
-    process works on its own copy of any state: stages must not share state
-    between frames (see :mod:`needleloc._procpipe`). Values left in a frame
-    context must be picklable. A worker process that dies (not an exception
-    in a stage, which is recorded per frame as in :class:`Pipeline`) stops the
-    run with a ``RuntimeError``.
+    Each process works on its own copy of any state: stages must not share
+    state between frames (see :mod:`needleloc._procpipe`). As with any
+    forkserver/spawn start, the caller's main module is imported again in the
+    workers: a script must create and run the pipeline under ``if __name__ ==
+    "__main__":`` (notebooks, ``python -m`` modules with that guard and the
+    ``needleloc`` command need nothing). Values left in a
+    frame context must be picklable. A worker process that dies stops the run
+    with a ``RuntimeError`` naming it, its exit code, the stage it was in and
+    the traceback it left.
     """
 
-    def __init__(self, stages: Sequence[Stage], bins, queue_size: int = 2, *,
+    def __init__(self, stages, bins, queue_size: int = 2, *,
                  worker_init: Callable[[], None] | None = None, poll_s: float = 0.05,
                  slot_mb: float = 16.0, min_shared_bytes: int = 65536, result_keys=None,
-                 opencv_threads: int | None = 1, stall_timeout_s: float | None = 120.0):
+                 opencv_threads: int | None = 1, stall_timeout_s: float | None = 120.0,
+                 on_error: str = "raise"):
         from needleloc import _procpipe
 
         self._pp = _procpipe
-        self._mp = _procpipe.fork_context()
         self.stages, self.bins = _stages_and_bins(stages, bins, queue_size)
+        if callable(stages) and not isinstance(stages, (list, tuple)):
+            _procpipe.check_picklable(stages, f"the stage factory {stages!r}")
+            self._send_stages = stages
+        else:
+            for st in self.stages:
+                _procpipe.check_picklable(st, f"stage {st.name!r} ({getattr(st.fn, '__qualname__', st.fn)!r})")
+            self._send_stages = list(self.stages)
+        if worker_init is not None:
+            _procpipe.check_picklable(worker_init, f"worker_init {worker_init!r}")
         if not (float(slot_mb) > 0):
             raise ValueError("slot_mb must be > 0")
         if int(min_shared_bytes) != min_shared_bytes or min_shared_bytes < 1:
@@ -611,11 +794,12 @@ class ProcessPipeline(_Runner):
         if opencv_threads is not None and (int(opencv_threads) != opencv_threads or opencv_threads < 0):
             raise ValueError("opencv_threads must be None or an integer >= 0")
         self.queue_size = int(queue_size)
-        self.worker_init = _procpipe.worker_setup(opencv_threads, worker_init)
+        self.worker_init = _procpipe.WorkerSetup(opencv_threads, worker_init)
         self.poll_s = float(poll_s)
         self.slot_bytes = int(float(slot_mb) * 2**20)
         self.min_shared_bytes = int(min_shared_bytes)
         self.result_keys = None if result_keys is None else frozenset(result_keys)
+        self.on_error = _check_on_error(on_error)
         if stall_timeout_s is not None and not (float(stall_timeout_s) > 0):
             raise ValueError("stall_timeout_s must be None or > 0 (s)")
         self.stall_timeout_s = None if stall_timeout_s is None else float(stall_timeout_s)
@@ -624,6 +808,7 @@ class ProcessPipeline(_Runner):
         self._threads: list[threading.Thread] = []
         self._rings: list = []
         self._stop = None
+        self._dumps = None
         self._lock = threading.Lock()
 
     def _feeder(self, frames, ring, stop):
@@ -644,30 +829,64 @@ class ProcessPipeline(_Runner):
                            self.poll_s):
                 return
 
+    def _death(self, procs, statuses, results) -> str:
+        """The message for a worker that died: name, exit code, stage, traceback."""
+        import signal as _signal
+
+        parts = []
+        for j, p in enumerate(procs):
+            if p.exitcode in (None, 0):
+                continue
+            code = p.exitcode
+            how = f"exit code {code}"
+            if code < 0:
+                with contextlib.suppress(ValueError):
+                    how = f"killed by {_signal.Signals(-code).name}"
+            stage = statuses[j].get()
+            crash = self._dumps.crash(j) if self._dumps is not None else ""
+            if not stage:
+                parts.append(f"pipeline worker process {p.name} (pid {p.pid}) died ({how}) before its "
+                             "set-up: the forkserver/spawn start imports the caller's main module "
+                             "again in the worker, so a script that makes a ProcessPipeline must "
+                             "start it under `if __name__ == '__main__':` (see the worker's stderr)")
+                continue
+            parts.append(f"pipeline worker process {p.name} (pid {p.pid}) died ({how}) while in "
+                         f"stage {stage!r}" + (f"; its traceback:\n{crash}" if crash else
+                                                " (no Python traceback: it did not crash in Python)"))
+        last = len(results) - 1
+        return "\n".join(parts) + f"\n(after frame {last})"
+
     def map(self, frames: Iterable) -> Iterator[FrameResult]:
         """Process ``frames`` through the bins' processes; yield the results in frame order."""
         pp = self._pp
         self._begin()
-        nb = len(self.bins)
-        self._stop = stop = self._mp.Event()
-        self.stats = None
-        self._rings = rings = [pp._Ring(self._mp, self.queue_size + 1, self.slot_bytes)
-                               for _ in range(nb + 1)]
-        self._procs = []
-        self._dumps = dumps = pp.StackDumps()
-        for b in range(nb):
-            pr = self._mp.Process(
-                target=pp.worker_main, name=f"pipeline-bin{b}", daemon=True,
-                args=(b, [self.stages[i] for i in self.bins[b]], rings[b], rings[b + 1], stop,
-                      self.min_shared_bytes, self.poll_s, self.worker_init, self.result_keys,
-                      _run_stages, b == 0, b == nb - 1, dumps))
-            self._procs.append(pr)
-        t0 = time.perf_counter()
+        try:
+            ctx = pp.start_context()
+            nb = len(self.bins)
+            self._stop = stop = ctx.Event()
+            self.stats = None
+            self._rings = rings = [pp._Ring(ctx, self.queue_size + 1, self.slot_bytes)
+                                   for _ in range(nb + 1)]
+            self._dumps = dumps = pp.StackDumps()
+            statuses = [pp.Status(ctx) for _ in range(nb)]
+            self._procs = []
+            for b in range(nb):
+                spec = dict(bin=b, stages=self._send_stages, indices=list(self.bins[b]),
+                            ring_in=rings[b], ring_out=rings[b + 1], stop=stop,
+                            min_bytes=self.min_shared_bytes, poll_s=self.poll_s,
+                            setup=self.worker_init, keep_keys=self.result_keys, is_first=b == 0,
+                            is_last=b == nb - 1, dumps=dumps, status=statuses[b],
+                            on_error=self.on_error)
+                self._procs.append(ctx.Process(target=pp.worker_main, name=f"pipeline-bin{b}",
+                                               daemon=True, args=(spec,)))
+        except BaseException:
+            self.close()
+            raise
         results = []
         try:
-            with pp.opencv_quiet():       # OpenCV's worker threads must not exist at the fork
-                for pr in self._procs:    # and before any thread of ours exists
-                    pr.start()
+            for pr in self._procs:
+                pr.start()
+            t0 = time.perf_counter()
             th = threading.Thread(target=self._feeder, args=(frames, rings[0], stop),
                                   name="pipeline-feeder", daemon=True)
             self._threads = [th]
@@ -678,21 +897,25 @@ class ProcessPipeline(_Runner):
                 return all(p.exitcode in (None, 0) for p in procs)
 
             stall = self.stall_timeout_s
+            t_start = time.monotonic()
             while True:
                 deadline = None if stall is None else time.monotonic() + stall
                 got = pp.recv(rings[-1], stop, self.poll_s, copy=True, alive=alive, deadline=deadline)
+                if got is pp.STALLED and time.monotonic() - t_start < STARTUP_TIMEOUT_S and any(
+                        st.get() in ("", "(starting)") for st in statuses):
+                    continue                   # still starting up (imports, set-up): not a stall
                 if got is pp.STALLED:
                     alive_names = [p.name for p in procs if p.is_alive()]
                     stacks = dumps.collect(procs)
+                    where = {p.name: statuses[j].get() for j, p in enumerate(procs)}
                     for pr in procs:           # a stuck worker would not see the stop event
                         pr.terminate()
                     raise RuntimeError(f"pipeline stalled: no result for {stall:g} s after frame "
-                                       f"{len(results) - 1} (workers alive: {alive_names}); "
-                                       f"stopped\n{stacks}")
+                                       f"{len(results) - 1} (workers alive: {alive_names}; stages: "
+                                       f"{where}); stopped\n{stacks}")
                 if got is None:
-                    dead = [(p.name, p.exitcode) for p in procs if p.exitcode not in (None, 0)]
-                    if dead:
-                        raise RuntimeError(f"pipeline worker process died: {dead}")
+                    if any(p.exitcode not in (None, 0) for p in procs):
+                        raise RuntimeError(self._death(procs, statuses, results))
                     break
                 kind, res = got
                 pp.release(rings[-1])
@@ -700,6 +923,8 @@ class ProcessPipeline(_Runner):
                     break
                 if kind == pp._ABORT:
                     raise res
+                if kind == pp._FAIL:
+                    _raise_fail(res)
                 assert res.index == len(results), "pipeline out of order"
                 results.append(res)
                 yield res
@@ -722,89 +947,146 @@ class ProcessPipeline(_Runner):
             if pr.is_alive():
                 pr.terminate()
                 pr.join(1.0)
+            with contextlib.suppress(Exception):
+                pr.close()
         for r in self._rings:
-            for c in (r.recv_conn, r.send_conn):
-                c.close()
-        if getattr(self, "_dumps", None) is not None:
+            r.close()
+        if self._dumps is not None:
             self._dumps.cleanup()
             self._dumps = None
         self._procs, self._threads, self._rings = [], [], []
         self._end()
 
 
-def localizer_pipeline(stages: Sequence[Stage], bins, backend: str = "process", *, queue_size: int = 2):
+@dataclass(frozen=True, eq=False)
+class LocalizerStages:
+    """A picklable stage factory: the stages of :func:`needleloc.locate.localizer_stages`.
+
+    Calling it builds the stages (in the process that calls it: a worker of
+    :class:`ProcessPipeline` builds its own). The fields are
+    :func:`~needleloc.locate.localizer_stages`' arguments.
+    """
+
+    pixel_mm: float | None = None
+    hints: object = None
+    settings: object = None
+    rng: object = 0
+    region: object = None
+    return_intermediates: bool = False
+
+    def __call__(self) -> list:
+        from needleloc.locate import localizer_stages
+        from needleloc.settings import DEFAULT_SETTINGS
+
+        return localizer_stages(self.pixel_mm, hints=self.hints,
+                                settings=DEFAULT_SETTINGS if self.settings is None else self.settings,
+                                rng=self.rng, region=self.region,
+                                return_intermediates=self.return_intermediates)
+
+
+class _OneThread:
+    """``cv2.setNumThreads(1)`` (a picklable worker_init)."""
+
+    def __call__(self):
+        import cv2
+
+        cv2.setNumThreads(1)
+
+
+def localizer_pipeline(stages, bins, backend: str = "process", *, queue_size: int = 2):
     """A pipeline of the localizer's ``stages`` in ``bins``, one ``backend`` worker per bin.
 
-    ``backend="process"``: :class:`ProcessPipeline` (only the ``result`` key
-    comes back); ``"thread"``: :class:`Pipeline`. OpenCV runs one thread per
-    worker in both (the bench's setting: one bin, one core).
+    ``stages``: a list of stages or a stage factory (:class:`LocalizerStages`;
+    the process backend needs picklable ones). ``backend="process"``:
+    :class:`ProcessPipeline` (only the ``result`` key comes back); ``"thread"``:
+    :class:`Pipeline`. OpenCV runs one thread per worker in both (the bench's
+    setting: one bin, one core).
     """
     if backend == "process":
         return ProcessPipeline(stages, bins, queue_size, result_keys=("result",), opencv_threads=1)
     if backend == "thread":
-        import cv2
-
-        return Pipeline(stages, bins, queue_size, worker_init=lambda: cv2.setNumThreads(1))
+        return Pipeline(stages, bins, queue_size, worker_init=_OneThread())
     raise ValueError(f"backend must be 'process' or 'thread', got {backend!r}")
 
 
-def frame_parallel_ms(frames: Sequence, stages: Sequence[Stage], n_workers: int, *,
+def frame_parallel_ms(frames: Sequence, stages, n_workers: int, *,
                       worker_init: Callable[[], None] | None = None, timeout_s: float = 300.0) -> float:
     """Wall time per frame (ms) of ``n_workers`` processes each running all stages on its share.
 
     Worker ``j`` runs :func:`run_sequential` on ``frames[j::n_workers]``; no data
-    moves between processes and nothing is returned. This is not a pipeline
-    (it has ``n_workers`` times the latency of one frame and needs independent
-    frames); it measures what the machine allows: the throughput of
-    ``n_workers`` cores on this workload, the ceiling that a pipeline of
-    ``n_workers`` perfectly balanced bins could reach. ``needleloc bench``
-    prints it beside the pipelined runs. Workers still running after
-    ``timeout_s`` are terminated and a ``RuntimeError`` is raised.
+    moves between processes and nothing is returned. The workers are started
+    (forkserver/spawn, as :class:`ProcessPipeline`'s), get their frames and
+    build their stages first; the clock runs from a common start signal to the
+    last worker's end (each worker's own ``time.perf_counter``, the system's
+    monotonic clock). This is not a pipeline (it has ``n_workers`` times the
+    latency of one frame and needs independent frames); it measures what the
+    machine allows: the throughput of ``n_workers`` cores on this workload,
+    the ceiling that a pipeline of ``n_workers`` perfectly balanced bins could
+    reach. ``needleloc bench`` prints it beside the pipelined runs. Workers
+    still running after ``timeout_s`` are terminated and a ``RuntimeError``
+    (with their stacks) is raised; so is a stage error.
     """
-    from needleloc._procpipe import fork_context
+    from needleloc import _procpipe as pp
 
-    frames, stages = list(frames), list(stages)
+    frames = list(frames)
     if int(n_workers) != n_workers or n_workers < 1:
         raise ValueError("n_workers must be an integer >= 1")
     if not frames:
         raise ValueError("frames is empty")
-    mp_ctx = fork_context()
-
-    from needleloc._procpipe import StackDumps
-
-    dumps = StackDumps()
-
-    def work(j):
-        dumps.arm(j)     # on a timeout the parent asks for this worker's stack before stopping it
-        if worker_init is not None:
-            worker_init()
-        for _ in run_sequential(frames[j::n_workers], stages):
-            pass
-
-    procs = [mp_ctx.Process(target=work, args=(j,), daemon=True, name=f"frame-parallel-{j}")
-             for j in range(int(n_workers))]
-    from needleloc._procpipe import opencv_quiet
-
-    t0 = time.perf_counter()
-    with opencv_quiet():
+    send = stages if (callable(stages) and not isinstance(stages, (list, tuple))) else resolve_stages(stages)
+    pp.check_picklable(send, "the stages")
+    if worker_init is not None:
+        pp.check_picklable(worker_init, f"worker_init {worker_init!r}")
+    ctx = pp.start_context()
+    dumps = pp.StackDumps()
+    ready, go, out = ctx.Semaphore(0), ctx.Event(), ctx.SimpleQueue()
+    n = int(n_workers)
+    procs = [ctx.Process(target=pp.frame_parallel_main, daemon=True, name=f"frame-parallel-{j}",
+                         args=(dict(worker=j, n_workers=n, stages=send, frames=frames[j::n],
+                                    setup=worker_init,
+                                    dumps=dumps, ready=ready, go=go, out=out),))
+             for j in range(n)]
+    try:
         for pr in procs:
             pr.start()
-    deadline = time.monotonic() + timeout_s
-    for pr in procs:
-        pr.join(max(deadline - time.monotonic(), 0.0))
-    hung = [pr for pr in procs if pr.is_alive()]
-    stacks = dumps.collect(procs) if hung else ""
-    for pr in hung:
-        pr.terminate()
-        pr.join(1.0)
-    dumps.cleanup()
-    if hung:
-        raise RuntimeError(f"frame-parallel workers still running after {timeout_s:g} s: stopped\n{stacks}")
-    wall = (time.perf_counter() - t0) * 1e3
-    bad = [pr.exitcode for pr in procs if pr.exitcode != 0]
-    if bad:
-        raise RuntimeError(f"frame-parallel worker failed (exit codes {bad})")
-    return wall / len(frames)
+        deadline = time.monotonic() + timeout_s
+        got_ready = 0
+        while got_ready < n and time.monotonic() < deadline:
+            if ready.acquire(timeout=0.05):
+                got_ready += 1
+            elif any(p.exitcode not in (None, 0) for p in procs):
+                break
+        t_go = time.perf_counter()
+        go.set()
+        for pr in procs:
+            pr.join(max(deadline - time.monotonic(), 0.0))
+        hung = [pr for pr in procs if pr.is_alive()]
+        if hung:
+            stacks = dumps.collect(procs)
+            raise RuntimeError(f"frame-parallel workers still running after {timeout_s:g} s: "
+                               f"stopped\n{stacks}")
+        bad = [(pr.name, pr.exitcode) for pr in procs if pr.exitcode != 0]
+        if bad:
+            crash = "\n".join(dumps.crash(j) for j in range(n) if dumps.crash(j))
+            raise RuntimeError(f"frame-parallel worker failed (exit codes {bad})"
+                               + (f":\n{crash}" if crash else ""))
+        ends = []
+        while not out.empty():
+            ends.append(out.get())
+        errs = [e for e in ends if e[1] == "error"]
+        if errs:
+            raise RuntimeError("frame-parallel worker failed:\n" + "\n".join(e[2] for e in errs))
+        if len(ends) != n:
+            raise RuntimeError(f"frame-parallel: {len(ends)} of {n} workers reported their times")
+        wall = (max(t1 for _, _, t1 in ends) - t_go) * 1e3
+        return wall / len(frames)
+    finally:
+        for pr in procs:
+            if pr.is_alive():
+                pr.terminate()
+            if pr.pid is not None:
+                pr.join(1.0)
+        dumps.cleanup()
 
 
 # --------------------------------------------------------------------------- statistics
@@ -870,3 +1152,235 @@ def summarize(results: Sequence[FrameResult], *, t_begin: float | None = None,
                     steady_ms=float(steady), throughput_fps=float(1e3 / steady) if steady > 0 else math.inf,
                     intervals_ms=[float(v) for v in iv],
                     latency_ms=[float(r.latency_ms) for r in results])
+
+
+# --------------------------------------------------------------------------- the benchmark
+#: Names of the timed runs of :func:`benchmark` (``BenchResult.runs``).
+BENCH_RUNS = ("sequential", "sequential (OpenCV threads)", "pipeline (processes)",
+              "pipeline (threads)", "frame-parallel ceiling")
+
+
+@dataclass(frozen=True, eq=False)
+class BenchResult:
+    """What :func:`benchmark` measured (ms; one entry per repeat where a list).
+
+    Attributes
+    ----------
+    stage_names : tuple of str
+    stage_ms : dict
+        Stage name -> every frame's time of it in the single-thread sequential
+        passes (ms).
+    bins : list of list of int
+        The packing (from the first pass's stage means).
+    bin_ms : list of float
+        Each bin's mean time (ms).
+    runs : dict
+        :data:`BENCH_RUNS` name -> list of :class:`RunStats` (one per repeat;
+        the ceiling has none, see ``ceiling_ms``).
+    ceiling_ms : list of float
+        :func:`frame_parallel_ms` per repeat (empty when not measured).
+    ceiling_error : str or None
+        Why the ceiling was not measured.
+    identical : bool
+        Every pipelined answer equal to the sequential one.
+    backend : str
+        The main pipelined backend (``"process"`` or ``"thread"``).
+    cores : int
+    threads_default : int
+        OpenCV's default thread count.
+    """
+
+    stage_names: tuple
+    stage_ms: dict
+    bins: list
+    bin_ms: list
+    runs: dict
+    ceiling_ms: list
+    ceiling_error: str | None
+    identical: bool
+    backend: str
+    cores: int
+    threads_default: int
+
+    def _ms(self, name):
+        st = self.runs.get(name) or []
+        return np.array([s.ms_per_frame if name.startswith("sequential") else s.steady_ms for s in st])
+
+    @property
+    def main(self) -> str:
+        return "pipeline (processes)" if self.backend == "process" else "pipeline (threads)"
+
+    def vs_ceiling(self) -> list:
+        """Per repeat: pipelined throughput / the frame-parallel ceiling's (ceiling ms / pipelined ms)."""
+        p = self._ms(self.main)
+        c = np.asarray(self.ceiling_ms, float)
+        n = min(len(p), len(c))
+        return [float(c[k] / p[k]) for k in range(n)]
+
+    def to_dict(self) -> dict:
+        """The JSON of ``needleloc bench``'s pipelined part (keys documented in :mod:`needleloc.cli`)."""
+        def stat(v):
+            a = np.asarray(v, dtype=float)
+            return {"mean_ms": float(a.mean()) if a.size else 0.0,
+                    "std_ms": float(a.std(ddof=1)) if a.size > 1 else 0.0, "n": int(a.size)}
+
+        names = list(self.stage_names)
+        means = [stat(self.stage_ms[n])["mean_ms"] for n in names]
+        bin_of = {i: b for b, idx in enumerate(self.bins) for i in idx}
+        s1 = self._ms("sequential")
+        st_ = self._ms("sequential (OpenCV threads)")
+        main = self._ms(self.main)
+        runs_main = self.runs[self.main]
+        out = {
+            "cores": self.cores,
+            "threads_default": self.threads_default,
+            "backend": self.backend,
+            "pipeline_stages": {n: dict(stat(self.stage_ms[n]), bin=bin_of[i]) for i, n in enumerate(names)},
+            "bins": [{"stages": [names[i] for i in idx], "ms": float(sum(means[i] for i in idx))}
+                     for idx in self.bins],
+            "sequential_ms": float(s1.mean()),
+            "sequential_threaded_ms": float(st_.mean()),
+            "pipelined_ms": float(main.mean()),
+            "pipelined_latency_ms": float(np.mean([v for s in runs_main for v in s.latency_ms])),
+            "throughput_fps": 1e3 / float(main.mean()),
+            "speedup": float(np.median(s1 / main)),
+            "speedup_vs_threaded": float(np.median(st_ / main)),
+            "speedup_per_repeat": [float(v) for v in s1 / main],
+            "sequential_ms_per_repeat": [float(v) for v in s1],
+            "pipelined_ms_per_repeat": [float(v) for v in main],
+            "ideal_speedup": float(sum(self.bin_ms) / max(self.bin_ms)),
+            "results_identical": bool(self.identical),
+            "histogram": {"sequential_ms": [float(v) for s in self.runs["sequential"] for v in s.latency_ms],
+                          "pipelined_ms": [float(v) for s in runs_main
+                                           for v in s.intervals_ms[len(self.bins):]]},
+        }
+        if self.backend == "process" and self.runs.get("pipeline (threads)"):
+            th = self._ms("pipeline (threads)")
+            out["pipelined_threads_ms"] = float(th.mean())
+            out["speedup_threads"] = float(np.median(s1 / th))
+        if self.ceiling_ms:
+            c = np.asarray(self.ceiling_ms, float)
+            out["frame_parallel_ms"] = float(c.mean())
+            out["frame_parallel_ms_per_repeat"] = [float(v) for v in c]
+            out["speedup_frame_parallel"] = float(np.median(s1[:len(c)] / c))
+            r = self.vs_ceiling()
+            out["vs_ceiling"] = float(np.median(r))
+            out["vs_ceiling_per_repeat"] = r
+        elif self.ceiling_error:
+            out["ceiling_error"] = self.ceiling_error
+        return out
+
+
+def benchmark(frames, *, stages=None, pixel_mm: float | None = None, bins=2, repeat: int = 3,
+              backends=("process", "thread"), ceiling: bool = True,
+              progress: Callable | None = None) -> BenchResult:
+    """Sequential against pipelined processing of ``frames``: the one benchmark of the toolkit.
+
+    ``needleloc bench``, notebook 06 (:func:`needleloc.teaching.realtime.time_runs`)
+    and the main job (through ``needleloc bench``) call it. Per repeat,
+    interleaved (the machine may be shared): one sequential pass with OpenCV
+    limited to one thread (its per-stage times give the packing: the bins are
+    packed from the first pass's stage means), one with OpenCV's default
+    threads, one pipelined pass per backend (one worker per bin, OpenCV one
+    thread each) and the frame-parallel ceiling (:func:`frame_parallel_ms`
+    with as many workers as bins). Compare within a repeat: the speed-ups and
+    the ratio to the ceiling (:meth:`BenchResult.vs_ceiling`) are per repeat.
+
+    Parameters
+    ----------
+    frames : sequence of 2-D arrays
+        After one warm-up pass.
+    stages : stage factory or sequence of Stage or None
+        Default :class:`LocalizerStages` ``(pixel_mm)``; the process backend
+        and the ceiling need picklable ones.
+    pixel_mm : float or None
+    bins : int or list of list of int
+        Number of bins (packed) or the bins themselves.
+    repeat : int
+    backends : tuple of {"process", "thread"}
+        The first is the main one (``BenchResult.backend``).
+    ceiling : bool
+        Measure the frame-parallel ceiling (needs the process backend's start method).
+    progress : callable or None
+        ``progress(repeat_done, repeat)``.
+
+    Returns
+    -------
+    BenchResult
+    """
+    import cv2
+
+    frames = list(frames)
+    if not frames:
+        raise ValueError("frames is empty")
+    if int(repeat) != repeat or repeat < 1:
+        raise ValueError("repeat must be an integer >= 1")
+    backends = tuple(backends)
+    if not backends or any(b not in ("process", "thread") for b in backends):
+        raise ValueError("backends must be a non-empty tuple of 'process' and/or 'thread'")
+    factory = LocalizerStages(pixel_mm) if stages is None else stages
+    st_list = resolve_stages(factory)
+    names = tuple(st.name for st in st_list)
+    threads_default = cv2.getNumThreads()
+    label = {"process": "pipeline (processes)", "thread": "pipeline (threads)"}
+    runs = {"sequential": [], "sequential (OpenCV threads)": []}
+    for b in backends:
+        runs[label[b]] = []
+    stage_ms = {n: [] for n in names}
+    ceiling_ms, ceiling_error = [], None
+    identical = True
+    packed = None if isinstance(bins, (int, np.integer)) else validate_bins(bins, len(names))
+
+    def seq(nthreads):
+        cv2.setNumThreads(nthreads)
+        t0 = time.perf_counter()
+        res = list(run_sequential(frames, st_list))
+        return res, summarize(res, t_begin=t0)
+
+    try:
+        seq(1)                                                 # warm-up (caches, kernels)
+        for rep in range(int(repeat)):
+            r1, s1 = seq(1)
+            runs["sequential"].append(s1)
+            for r in r1:
+                for n, ms in r.stage_ms.items():
+                    stage_ms[n].append(ms)
+            _, stt = seq(threads_default)
+            runs["sequential (OpenCV threads)"].append(stt)
+            if packed is None:
+                means = [float(np.mean(stage_ms[n])) if stage_ms[n] else 0.0 for n in names]
+                packed = pack_bins(means, int(bins))
+            cv2.setNumThreads(1)
+            for b in backends:
+                with localizer_pipeline(factory if b == "process" else st_list, packed, b) as p:
+                    rp = list(p.map(frames))
+                runs[label[b]].append(p.stats)
+                identical &= len(r1) == len(rp) and all(
+                    a.ok and c.ok and _same(a.value, c.value) for a, c in zip(r1, rp))
+            if ceiling and ceiling_error is None:
+                try:
+                    ceiling_ms.append(frame_parallel_ms(frames, factory, len(packed),
+                                                        worker_init=_OneThread(),
+                                                        timeout_s=max(60.0, 1.0 * len(frames))))
+                except (RuntimeError, TypeError) as exc:
+                    ceiling_error = f"{type(exc).__name__}: {exc}"
+                    ceiling_ms = []
+            if progress is not None:
+                progress(rep + 1, int(repeat))
+    finally:
+        cv2.setNumThreads(threads_default)
+    means = [float(np.mean(stage_ms[n])) if stage_ms[n] else 0.0 for n in names]
+    return BenchResult(stage_names=names, stage_ms=stage_ms, bins=packed,
+                       bin_ms=bin_times(means, packed), runs=runs, ceiling_ms=ceiling_ms,
+                       ceiling_error=ceiling_error, identical=bool(identical), backend=backends[0],
+                       cores=os.cpu_count() or 1, threads_default=int(threads_default))
+
+
+def _same(a, b) -> bool:
+    """Two stage results equal (``to_dict()`` when they have one)."""
+    if hasattr(a, "to_dict") and hasattr(b, "to_dict"):
+        return a.to_dict() == b.to_dict()
+    try:
+        return bool(a == b)
+    except Exception:  # noqa: BLE001 - arrays and other values without a truth value
+        return False

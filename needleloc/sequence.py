@@ -717,35 +717,164 @@ class DifferenceLocator:
     ``reference`` is given; later calls localize the needle in the difference
     to it. Call :meth:`reset` to start a new sequence.
 
+    When the assumption fails
+    -------------------------
+    The difference holds only the needle while the probe and the tissue are
+    still and the reference has no needle. With ``fallback=True`` (default)
+    the locator checks both and, when one fails, says so
+    (:attr:`fallback_reason`, :attr:`fallback_frame`) and answers every later
+    frame with the single-frame localizer (``locate_fn``, default
+    :func:`needleloc.locate.locate`, which then receives the hints the tracker
+    passes) instead of returning a wrong tip:
+
+    1. *a needle in the reference frame*: the single-frame localizer finds
+       one in the automatically taken reference (``check_reference``; an
+       explicit ``reference`` is trusted), or a detected change starts more
+       than ``max_entry_gap_mm`` inside the image along its axis -- a needle
+       entering from outside changes the image from the border on, so a
+       change that begins in the middle is a needle that was already there
+       (measured on ``data/sequence``: 0.0-0.6 mm for every frame found);
+    2. *probe or tissue motion*: the correlation of the frame with the
+       reference, outside a band of ``4 x`` the shaft width around the
+       detected axis, falls below ``min_correlation`` (a still probe: 0.94-0.98 on
+       ``data/sequence``, the speckle and the electronic noise; a shift of a
+       few pixels decorrelates the speckle to < 0.5).
+
     Parameters
     ----------
     reference : 2-D array or None
+    fallback : bool
+        Check the assumption and fall back (above); False: always the difference.
+    check_reference : bool
+        Run the single-frame localizer on the automatically taken reference.
+    max_entry_gap_mm : float
+        Largest distance (mm) from the image border to the start of the change.
+    min_correlation : float
+        Smallest correlation with the reference away from the needle.
+    locate_fn : callable or None
+        The fallback localizer (default :func:`needleloc.locate.locate`).
     **params
         Passed to :func:`difference_tip` (``thickness_px``, ``smooth_px``, ``min_z``, ...).
+
+    Attributes
+    ----------
+    fallback_reason : str or None
+        Why the difference is no longer used (None while it is).
+    fallback_frame : int or None
+        Index (calls since the reference) of the frame where it failed.
+    accepts_hints : bool
+        True: the tracker may pass the localizer's hints (``prior_axis``,
+        ``angle_deg``, ...); they are used by the fallback localizer only.
     """
 
-    def __init__(self, reference=None, **params):
-        self.reference = None if reference is None else _gray(reference, "reference")
+    accepts_hints = True
+
+    def __init__(self, reference=None, *, fallback: bool = True, check_reference: bool = True,
+                 max_entry_gap_mm: float = 3.0, min_correlation: float = 0.8, locate_fn=None,
+                 **params):
+        if not (float(max_entry_gap_mm) > 0):
+            raise ValueError("max_entry_gap_mm must be > 0 (mm)")
+        if not (-1.0 <= float(min_correlation) <= 1.0):
+            raise ValueError("min_correlation must be in [-1, 1]")
+        self.fallback = bool(fallback)
+        self.check_reference = bool(check_reference)
+        self.max_entry_gap_mm = float(max_entry_gap_mm)
+        self.min_correlation = float(min_correlation)
+        self.locate_fn = locate_fn
         self.params = params
+        self.reset(reference)
 
     def reset(self, reference=None):
+        """Start a new sequence (``reference``: an explicit reference frame, trusted)."""
         self.reference = None if reference is None else _gray(reference, "reference")
+        self._explicit = reference is not None
+        self.fallback_reason = None
+        self.fallback_frame = None
+        self._calls = 0
 
-    def __call__(self, image, pixel_mm=None, entry=None, rng=None, **kw):
+    def _locate(self, image, pixel_mm, hints):
+        if self.locate_fn is not None:
+            return self.locate_fn(image, pixel_mm=pixel_mm, **hints)
+        from needleloc.locate import locate
+
+        return locate(image, pixel_mm, **hints)
+
+    def _fail(self, reason):
+        self.fallback_reason = reason
+        self.fallback_frame = self._calls
+
+    def _correlation(self, img, axis, pixel_mm):
+        """Correlation of ``img`` with the reference outside a band around ``axis`` (or all of it)."""
+        a = img.astype(np.float32)
+        b = self.reference.astype(np.float32)
+        keep = np.ones(img.shape, bool)
+        if axis is not None:
+            px = _gabor.DEFAULT_PIXEL_MM if pixel_mm is None else float(pixel_mm)
+            half = int(math.ceil(2.0 * _gabor.NEEDLE_DIAMETER_MM / px)) + 2
+            m = np.zeros(img.shape, np.uint8)
+            p0, p1 = np.asarray(axis, float)
+            d = p1 - p0
+            far = p1 + d / max(float(np.hypot(*d)), 1e-9) * 4 * half   # a little beyond the tip
+            cv2.line(m, tuple(int(round(v)) for v in p0), tuple(int(round(v)) for v in far), 1,
+                     thickness=2 * half + 1)
+            keep = m == 0
+        a, b = a[keep], b[keep]
+        sa, sb = float(a.std()), float(b.std())
+        if sa < 1e-6 or sb < 1e-6:
+            return 1.0 if np.allclose(a, b) else 0.0
+        return float(np.mean((a - a.mean()) * (b - b.mean())) / (sa * sb))
+
+    def __call__(self, image, pixel_mm=None, entry=None, rng=None, **hints):
         """Localize the needle in ``image`` (a :class:`needleloc.locate.Localization`).
 
-        ``entry`` and ``rng`` are accepted for the ``locate`` signature and
-        ignored (the entry end is found from the image border, nothing is random).
+        ``entry`` and ``rng`` go to the fallback localizer only, as do the
+        ``hints`` (``prior_axis``, ``angle_deg``, ``angle_range_deg``,
+        ``roi``): the difference finds the entry end from the image border and
+        draws no random numbers.
         """
         img = _gray(image)
+        fb_kw = dict(hints)
+        if entry is not None:
+            fb_kw["entry"] = entry
+        if rng is not None:
+            fb_kw["rng"] = rng
+        if self.fallback_reason is not None:
+            self._calls += 1
+            return self._locate(img, pixel_mm, fb_kw)
         if self.reference is None:
             self.reference = img.copy()
+            self._explicit = False
+            if self.fallback and self.check_reference:
+                r = self._locate(img, pixel_mm, fb_kw)
+                if r.found:
+                    self._fail("the reference frame holds a needle (the single-frame localizer "
+                               "finds one in it)")
+                    self._calls += 1
+                    return r
         if img.shape != self.reference.shape:
             raise ValueError(f"frame shape {img.shape} differs from the reference's "
                              f"{self.reference.shape}")
-        p = dict(self.params)
-        p.update(kw)
-        return difference_tip(img, self.reference, pixel_mm=pixel_mm, **p)
+        res = difference_tip(img, self.reference, pixel_mm=pixel_mm, **self.params)
+        if self.fallback and self._calls > 0:
+            reason = None
+            px = _gabor.DEFAULT_PIXEL_MM if pixel_mm is None else float(pixel_mm)
+            inter = res.intermediates
+            if res.found and isinstance(inter, DifferenceStages):
+                gap_mm = max(float(inter.extent_px[0]), 0.0) * px
+                if gap_mm > self.max_entry_gap_mm:
+                    reason = (f"the change starts {gap_mm:.1f} mm inside the image: the needle "
+                              f"was already in the reference frame")
+            if reason is None:
+                corr = self._correlation(img, res.axis if res.found else None, pixel_mm)
+                if corr < self.min_correlation:
+                    reason = (f"the frame correlates {corr:.2f} < {self.min_correlation:g} with "
+                              f"the reference away from the needle: the probe or the tissue moved")
+            if reason is not None:
+                self._fail(reason)
+                self._calls += 1
+                return self._locate(img, pixel_mm, fb_kw)
+        self._calls += 1
+        return res
 
 
 # ----------------------------------------------------------------------------- synthetic

@@ -72,7 +72,7 @@ def test_gif_has_one_frame_per_sequence_frame(job):
     out, _ = job
     im = Image.open(out / "tracking" / "tracked.gif")
     assert im.format == "GIF" and im.n_frames == N_FRAMES
-    assert im.size == (320, 240)
+    assert im.size == (640, 480)                      # full resolution
     assert im.info.get("duration") in (30, 33, 34)
     # the markers are drawn in colour: find a magenta (truth) pixel in a needle frame
     im.seek(30)

@@ -273,3 +273,43 @@ def test_bad_q_and_x0():
         KalmanTip(DT, np.eye(4), 1.0, x0=[1.0, 2.0, 3.0])
     with pytest.raises(ValueError):
         KalmanTip(DT, np.eye(4), 1.0, gate_chi2=0.0)
+
+
+# ----------------------------------------------------------------------------- along the shaft
+def test_q_along_a_direction_by_hand():
+    sa, sc, dt = 100.0, 20.0, 0.05
+    blk = np.array([[dt ** 4 / 4, dt ** 3 / 2], [dt ** 3 / 2, dt ** 2]])   # per axis, discrete
+    Q = white_noise_accel_q(dt, sa, direction=(1.0, 0.0), across_std=sc)
+    idx_x, idx_y = np.ix_([0, 2], [0, 2]), np.ix_([1, 3], [1, 3])
+    np.testing.assert_allclose(Q[idx_x], sa ** 2 * blk)
+    np.testing.assert_allclose(Q[idx_y], sc ** 2 * blk)
+    assert Q[0, 1] == 0 and Q[0, 3] == 0
+    # rotated: Q = T Q0 T' with T the rotation by the shaft angle, on position and velocity
+    a = math.radians(35.0)
+    Rm = np.array([[math.cos(a), -math.sin(a)], [math.sin(a), math.cos(a)]])
+    T = np.kron(np.eye(2), Rm)
+    np.testing.assert_allclose(white_noise_accel_q(dt, sa, direction=(math.cos(a), math.sin(a)),
+                                                   across_std=sc), T @ Q @ T.T, atol=1e-15)
+    with pytest.raises(ValueError):
+        white_noise_accel_q(dt, sa, across_std=1.0)          # across needs a direction
+    with pytest.raises(ValueError):
+        white_noise_accel_q(dt, sa, direction=(0.0, 0.0))
+
+
+def test_set_direction_projects_the_velocity_and_coasts_on_the_line():
+    kf = KalmanTip.constant_velocity(0.1, 50.0, 0.3, init_velocity_std=30.0,
+                                     init_velocity_across_std=0.01)
+    u = np.array([math.cos(math.radians(30)), math.sin(math.radians(30))])
+    n = np.array([-u[1], u[0]])
+    for k in range(6):                          # a tip moving 10 mm/s along u, 0.2 mm/s across
+        kf.predict()
+        kf.update(u * k + n * 0.02 * k)
+    kf.set_direction(u)
+    np.testing.assert_allclose(kf.velocity @ n, 0.0, atol=1e-12)       # no velocity across
+    assert kf.P[2:, 2:] @ n @ n == pytest.approx(0.01 ** 2 + 0.0, abs=1e-9)
+    p0, v = kf.position.copy(), kf.velocity.copy()
+    for _ in range(3):                          # missed frames: straight on along u
+        kf.predict()
+        kf.update(None)
+    np.testing.assert_allclose(kf.position, p0 + 3 * 0.1 * v, atol=1e-12)
+    assert abs((kf.position - p0) @ n) < 1e-12

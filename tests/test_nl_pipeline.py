@@ -17,7 +17,7 @@ from hypothesis import strategies as st
 from needleloc import pipeline as pl
 from needleloc.locate import localizer_stages
 from needleloc._scratch import buffer
-from needleloc.pipeline import (TABLE3_STAGES_MS, FrameResult, Pipeline, Stage, bin_times,
+from needleloc.pipeline import (TABLE3_STAGES_MS, FrameResult, Pipeline, Stage, StageError, bin_times,
                                 pack_bins, run_sequential, summarize, validate_bins)
 
 
@@ -228,9 +228,17 @@ def test_shutdown_while_a_stage_raises_everywhere():
     def boom(ctx):
         raise RuntimeError("always")
 
-    with Pipeline([Stage("ok", lambda c: None), Stage("boom", boom)], [[0], [1]]) as p:
+    with Pipeline([Stage("ok", lambda c: None), Stage("boom", boom)], [[0], [1]],
+                  on_error="record") as p:
         res = list(p.map(range(5)))
     assert all(isinstance(r.error, RuntimeError) and r.error_stage == "boom" for r in res)
+    assert _wait_threads(base) == base
+    # by default the first stage error ends the run, naming the stage, with the traceback
+    with Pipeline([Stage("ok", lambda c: None), Stage("boom", boom)], [[0], [1]]) as p:
+        with pytest.raises(StageError, match="stage 'boom' failed on frame 0") as ei:
+            list(p.map(range(5)))
+    assert ei.value.stage == "boom" and "always" in ei.value.traceback and "boom" in ei.value.traceback
+    assert "thread pipeline-bin1" in ei.value.worker
     assert _wait_threads(base) == base
 
 
@@ -276,9 +284,9 @@ def _error_stages():
 def test_error_recorded_in_its_frame_only(runner):
     frames = range(8)
     if runner == "sequential":
-        res = list(run_sequential(frames, _error_stages()))
+        res = list(run_sequential(frames, _error_stages(), on_error="record"))
     else:
-        with Pipeline(_error_stages(), [[0, 1], [2]]) as p:
+        with Pipeline(_error_stages(), [[0, 1], [2]], on_error="record") as p:
             res = list(p.map(frames))
     assert [r.index for r in res] == list(frames)
     r3 = res[3]
@@ -288,6 +296,25 @@ def test_error_recorded_in_its_frame_only(runner):
     for r in res:
         if r.index != 3:
             assert r.ok and r.value == (r.index + 100) * 2
+
+
+@pytest.mark.parametrize("runner", ["sequential", "pipeline"])
+def test_error_ends_the_run_after_the_frames_before_it(runner):
+    got = []
+    with pytest.raises(StageError) as ei:
+        if runner == "sequential":
+            for r in run_sequential(range(8), _error_stages()):
+                got.append(r.value)
+        else:
+            with Pipeline(_error_stages(), [[0, 1], [2]]) as p:
+                for r in p.map(range(8)):
+                    got.append(r.value)
+    assert got == [200, 202, 204]
+    e = ei.value
+    assert e.stage == "bad" and e.index == 3 and isinstance(e.error, ValueError)
+    assert "frame 3 is broken" in e.traceback and "in bad" in e.traceback
+    with pytest.raises(ValueError, match="on_error"):
+        list(run_sequential(range(2), _error_stages(), on_error="skip"))
 
 
 def test_done_flag_skips_remaining_stages():
@@ -441,11 +468,10 @@ def test_bench_pipeline_json(capsys):
     # one process per bin by default, the threaded variant and the frame-parallel ceiling beside it
     assert d["backend"] == "process" and d["speedup_per_repeat"] == [pytest.approx(d["speedup"])]
     assert d["speedup_threads"] == pytest.approx(d["sequential_ms"] / d["pipelined_threads_ms"])
-    # the ceiling is a measurement that the bench skips (with a message) if its workers hang
-    if "frame_parallel_ms" in d:
-        assert d["speedup_frame_parallel"] == pytest.approx(d["sequential_ms"] / d["frame_parallel_ms"])
-    else:
-        assert "frame-parallel ceiling not measured" in cap.err
+    # the ceiling, measured in the same run, and the pipeline's throughput against it per repeat
+    assert d["speedup_frame_parallel"] == pytest.approx(d["sequential_ms"] / d["frame_parallel_ms"])
+    assert d["vs_ceiling_per_repeat"] == [pytest.approx(d["frame_parallel_ms"] / d["pipelined_ms"])]
+    assert d["vs_ceiling"] == pytest.approx(d["vs_ceiling_per_repeat"][0])
     assert len(d["histogram"]["sequential_ms"]) == 6 and len(d["histogram"]["pipelined_ms"]) == 6 - 3
     # human form
     assert cli.main(["bench", *files[:3], "--repeat", "1", "--bins", "2", "--quiet"]) == 0

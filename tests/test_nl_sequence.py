@@ -276,3 +276,36 @@ def test_difference_tip_on_data_sequence():
             errs.append(np.hypot(*(r.tip - rec["tip"])))
     rms_mm = float(np.sqrt(np.mean(np.square(errs)))) * px
     assert rms_mm < 0.5, rms_mm                               # measured 0.34 mm
+
+
+# ----------------------------------------------------------------------------- difference mode's assumption
+def test_difference_locator_keeps_the_difference_when_its_assumption_holds():
+    s = synthetic_sequence(np.concatenate([np.zeros(2), 150 + 8.0 * np.arange(4)]), angle_deg=35, rng=6)
+    loc = DifferenceLocator()
+    res = [loc(f, pixel_mm=PIXEL_MM) for f in s.frames]
+    assert loc.fallback_reason is None and loc.fallback_frame is None
+    assert all(r.found for r in res[2:])
+    assert all(np.hypot(*(r.tip - t)) < 5 for r, t in zip(res[2:], s.tips[2:]))
+
+
+def test_difference_locator_falls_back_when_the_reference_holds_a_needle():
+    # the needle is 150 px (9 mm) in from frame 0 on: the difference would see only the advance
+    s = synthetic_sequence(150 + 8.0 * np.arange(6), angle_deg=35, rng=7)
+    loc = DifferenceLocator()
+    res = [loc(f, pixel_mm=PIXEL_MM) for f in s.frames]
+    assert loc.fallback_reason is not None and "reference" in loc.fallback_reason
+    assert loc.fallback_frame == 0
+    # from then on the single-frame localizer answers: tips within 0.5 mm of the truth
+    assert all(r.found and np.hypot(*(r.tip - t)) * PIXEL_MM < 0.5 for r, t in zip(res, s.tips))
+
+
+def test_difference_locator_falls_back_when_the_probe_moves():
+    s = synthetic_sequence(np.concatenate([np.zeros(2), 150 + 8.0 * np.arange(5)]), angle_deg=35, rng=8)
+    frames = list(s.frames[:4]) + [np.roll(f, (6, 9), axis=(0, 1)) for f in s.frames[4:]]
+    loc = DifferenceLocator(check_reference=False)
+    [loc(f, pixel_mm=PIXEL_MM) for f in frames]
+    assert loc.fallback_frame == 4 and "moved" in loc.fallback_reason
+    # without the check the difference answers on: no reason is ever given
+    loc = DifferenceLocator(fallback=False)
+    [loc(f, pixel_mm=PIXEL_MM) for f in frames]
+    assert loc.fallback_reason is None

@@ -19,8 +19,8 @@ import pytest
 from needleloc.io import ImageReadError
 from needleloc.kalman import KalmanTip
 from needleloc.sequence import synthetic_sequence
-from needleloc.track import (DEFAULT_NOISE, TrackRecord, add_parser, cmd_track, load_sequence,
-                             iter_track, make_kalman, read_video, track, track_errors)
+from needleloc.track import (DEFAULT_TRACKER, TrackerSettings, TrackRecord, add_parser, cmd_track,
+                             load_sequence, iter_track, make_kalman, read_video, track, track_errors)
 
 SEQ = Path(__file__).resolve().parents[1] / "data" / "sequence"
 PIXEL_MM = 0.06
@@ -64,10 +64,11 @@ def test_records_before_and_after_first_detection():
     for r in recs[:2]:                                 # no estimate before the first detection
         assert not r.found and r.tip is None and r.tip_mm is None and r.measured is None
         assert r.reason == "nothing"
-    np.testing.assert_array_equal(recs[2].tip, tips[2])   # initialised on the first measurement
+    np.testing.assert_allclose(recs[2].tip, tips[2], atol=1e-9)   # initialised on the first measurement
+    assert recs[2].decision == "initialised" and recs[1].decision == "no estimate"
     for r, t in zip(recs[2:], tips[2:]):
         assert r.found and not r.gated
-        np.testing.assert_array_equal(r.measured, t)
+        np.testing.assert_allclose(r.measured, t, atol=1e-9)
         np.testing.assert_allclose(r.tip_mm, r.tip * PIXEL_MM)
     assert np.hypot(*(recs[-1].tip - tips[-1])) < 3.0
     np.testing.assert_allclose(recs[-1].velocity, v, rtol=0.25)
@@ -82,14 +83,17 @@ def test_missed_frames_predicted_and_outlier_gated():
     script[24] = (tips[24] + [90.0, -60.0], 35.0, 0.9)   # a wrong detection
     recs = track(_frames(30), fps=30.0, pixel_mm=PIXEL_MM, locate_fn=Scripted(script))
     for k in (15, 16, 17, 18):
-        assert not recs[k].found and recs[k].tip is not None
+        assert not recs[k].found and recs[k].tip is not None and recs[k].decision == "coasting"
         assert np.hypot(*(recs[k].tip - tips[k])) < 2.0   # the prediction goes on
-    assert recs[24].gated and recs[24].found and "gate" in recs[24].reason
+    # the wrong detection is 6 mm off the shaft's line: rejected with the reason, not used
+    assert recs[24].gated and not recs[24].found and recs[24].decision == "rejected"
+    assert "off the shaft's line" in recs[24].reason
+    np.testing.assert_allclose(recs[24].measured, tips[24] + [90.0, -60.0])
     assert np.hypot(*(recs[24].tip - tips[24])) < 2.0
     assert not recs[25].gated
     e = track_errors(recs, np.array(tips), PIXEL_MM)
     assert e["n_needle"] == 30 and e["n_filtered"] == 30 and e["n_without_estimate"] == 0
-    assert e["n_raw"] == 26 and e["raw_max_px"] > 100
+    assert e["n_raw"] == 25 and e["raw_max_px"] < 1e-6     # only accepted measurements count
     assert e["filtered_max_px"] < 5.0
     assert e["filtered_rms_mm"] == pytest.approx(e["filtered_rms_px"] * PIXEL_MM)
 
@@ -100,16 +104,19 @@ def test_angle_fixed_from_first_long_detections():
               (tip, 60.0, 0.9),                                         # 25 deg off
               (tip, 38.0, 0.9),                                         # within 5 deg
               (tip, 35.0, 0.3)]                                         # low score
+    # a weak detection on the track's line is a measurement from prior_min_score on
     recs = track(_frames(6), locate_fn=Scripted(script))
+    assert [r.found for r in recs] == [True, True, True, False, True, True]
+    assert "off the insertion angle 35.0" in recs[3].reason and recs[3].decision == "rejected"
+    recs = track(_frames(6), locate_fn=Scripted(script), settings=TrackerSettings(prior_min_score=0.5))
     assert [r.found for r in recs] == [True, True, True, False, True, False]
-    assert "off the insertion angle 35.0" in recs[3].reason
     assert "score" in recs[5].reason
     # a known angle is used from the first frame on
     recs = track(_frames(2), locate_fn=Scripted([(tip, 120.0, 0.9), (tip, 36.0, 0.9)]),
                  angle_deg=35.0)
     assert [r.found for r in recs] == [False, True]
     # angle check disabled
-    recs = track(_frames(6), locate_fn=Scripted(script), fix_angle=False)
+    recs = track(_frames(6), locate_fn=Scripted(script), settings=TrackerSettings(fix_angle=False))
     assert [r.found for r in recs] == [True, True, True, True, True, False]
 
 
@@ -147,12 +154,27 @@ def test_kalman_instance_and_parameters():
         iter_track(_frames(1), pixel_mm=-1.0)
     with pytest.raises(ImageReadError):
         iter_track("no_such_video.avi")
-    # physical defaults converted to px with pixel_mm
-    kf = make_kalman(30.0, 0.1)
-    np.testing.assert_allclose(kf.R, (DEFAULT_NOISE["measurement_noise_mm"] / 0.1) ** 2 * np.eye(2))
-    sa = DEFAULT_NOISE["accel_std_mm_s2"] / 0.1
-    assert kf.Q[2, 2] == pytest.approx(sa ** 2 / 30 ** 2)
-    assert kf.dt == pytest.approx(1 / 30) and kf.reinit_after == DEFAULT_NOISE["reinit_after"]
+    with pytest.raises(TypeError):
+        track(_frames(1), settings=dict(min_score=0.2))
+    with pytest.raises(ValueError):
+        TrackerSettings(gate_min_mm=0.0)
+    with pytest.raises(ValueError):
+        TrackerSettings(max_speed_mm_s=float("inf"))
+    # the filter works in mm with the physical defaults (Q from sigma_a in mm/s^2, R in mm)
+    kf = make_kalman(30.0)
+    s = DEFAULT_TRACKER
+    np.testing.assert_allclose(kf.R, s.measurement_noise_mm ** 2 * np.eye(2))
+    assert kf.Q[2, 2] == pytest.approx(s.accel_std_mm_s2 ** 2 / 30 ** 2)
+    assert kf.Q[0, 0] == pytest.approx(s.accel_std_mm_s2 ** 2 / 30 ** 4 / 4)
+    assert kf.dt == pytest.approx(1 / 30) and kf.reinit_after is None
+    # the gate never beyond what the fastest hand-held insertion moves in one frame interval
+    assert kf.gate_min == s.gate_min_mm
+    assert kf.gate_max == pytest.approx(s.gate_min_mm + s.max_speed_mm_s / 30.0)
+    # along a shaft: R and Q along / across it
+    kf = make_kalman(10.0, direction=(1.0, 0.0))
+    np.testing.assert_allclose(kf.R, np.diag([s.measurement_noise_mm ** 2, s.measurement_across_mm ** 2]))
+    np.testing.assert_allclose(np.diag(kf.Q)[2:], [s.accel_std_mm_s2 ** 2 / 100,
+                                                   s.accel_across_mm_s2 ** 2 / 100])
 
 
 def test_track_errors_counts():
@@ -239,9 +261,9 @@ def test_data_sequence_target():
     recs = track(seq["paths"], fps=seq["fps"], pixel_mm=seq["pixel_mm"], measure="difference")
     e = track_errors(recs, seq["tips"], seq["pixel_mm"])
     # target: filtered RMS <= 0.5 mm over ALL 57 frames with a needle (4 invisible included);
-    # measured 0.41 mm filtered, 0.34 mm raw over the 53 frames found
+    # measured 0.37 mm filtered (largest 0.75 mm), 0.34 mm raw over the 53 frames accepted
     assert e["n_filtered"] == 57 and e["n_without_estimate"] == 0
-    assert e["filtered_rms_mm"] <= 0.5, e
+    assert e["filtered_rms_mm"] <= 0.5 and e["filtered_max_mm"] <= 1.5, e
     assert e["n_raw"] >= 50 and e["raw_rms_mm"] <= 0.5
     for r, vis, has in zip(recs, seq["visible"], seq["needle"]):
         if has and not vis:                       # out of plane: predicted, within 0.5 mm
@@ -324,3 +346,108 @@ def test_cli_video_and_errors(frame_files, tmp_path, capsys):
             _parser().parse_args(argv)
         assert exc.value.code == 2
     capsys.readouterr()
+
+
+# ----------------------------------------------------------------------------- issue 13: gate, coasting, prior
+def _insertion(n, fps, mm_per_frame, angle=35.0, start=(10.0, 8.0)):
+    """True tips (px) of a constant insertion along ``angle`` at ``mm_per_frame``."""
+    u = np.array([np.cos(np.radians(angle)), np.sin(np.radians(angle))])
+    return [np.asarray(start) + u * (mm_per_frame / PIXEL_MM) * k for k in range(n)], u
+
+
+def test_a_jump_along_the_shaft_is_gated_in_mm():
+    # 5 fps, 0.75 mm per frame; the last measurement lies ON the shaft's line but 7 mm ahead:
+    # the axis check cannot see it, the gate in mm (1 mm + 25 mm/s x 0.2 s = 6 mm) must
+    tips, u = _insertion(12, 5.0, 0.75)
+    script = [(t, 35.0, 0.9) for t in tips]
+    script[-1] = (tips[-1] + u * 7.0 / PIXEL_MM, 35.0, 0.9)
+    recs = track(_frames(12), fps=5.0, pixel_mm=PIXEL_MM, locate_fn=Scripted(script))
+    last = recs[-1]
+    assert last.decision == "rejected" and last.gated and not last.found
+    assert "outside the Kalman gate" in last.reason
+    assert last.gate_mm == pytest.approx(DEFAULT_TRACKER.gate_min_mm + DEFAULT_TRACKER.max_speed_mm_s / 5.0)
+    assert last.innovation_mm > 6.5
+    # the filtered tip coasts on: within 0.1 mm of the true tip (it does not jump 7 mm)
+    assert np.hypot(*(last.tip - tips[-1])) * PIXEL_MM < 0.1
+
+
+def test_coasting_through_missed_frames_holds_a_constant_insertion():
+    # 5 fps, 0.75 mm per frame, localizer noise 0.1 mm; three frames out of plane
+    tips, u = _insertion(30, 5.0, 0.75)
+    noise = np.random.default_rng(4).normal(0.0, 0.1 / PIXEL_MM, (30, 2))
+    script = [(t + e, 35.0, 0.9) for t, e in zip(tips, noise)]
+    for k in (24, 25, 26):
+        script[k] = None
+    recs = track(_frames(30), fps=5.0, pixel_mm=PIXEL_MM, locate_fn=Scripted(script))
+    err = [np.hypot(*(recs[k].tip - tips[k])) * PIXEL_MM for k in (24, 25, 26)]
+    assert [recs[k].decision for k in (24, 25, 26)] == ["coasting"] * 3
+    # a fraction of a millimetre per missed frame (the issue measured 0.65, 1.26, 1.86 mm)
+    assert max(err) < 0.3, err
+    # the coasting runs along the shaft: its velocity is parallel to u, at 0.75 mm / 0.2 s
+    v = recs[25].velocity * PIXEL_MM
+    assert abs(float(u[0] * v[1] - u[1] * v[0])) < 0.05 and float(u @ v) == pytest.approx(3.75, rel=0.05)
+    assert recs[27].decision == "accepted"
+
+
+def test_a_run_of_consistent_rejections_reacquires():
+    # the needle is pulled out and re-inserted 3 mm deeper, parallel: the detections leave the
+    # shaft's line; the third one in a row that agrees with the others re-starts the track
+    tips, u = _insertion(20, 10.0, 0.5)
+    n = np.array([-u[1], u[0]])
+    shifted = [t + n * 3.0 / PIXEL_MM for t in tips]
+    script = [(t, 35.0, 0.9) for t in tips[:10]] + [(t, 35.0, 0.9) for t in shifted[10:]]
+    recs = track(_frames(20), fps=10.0, pixel_mm=PIXEL_MM, locate_fn=Scripted(script))
+    assert [recs[k].decision for k in (10, 11)] == ["rejected", "rejected"]
+    assert all("off the shaft's line" in recs[k].reason for k in (10, 11))
+    assert recs[12].decision == "re-acquired" and recs[12].found
+    assert all(r.decision == "accepted" for r in recs[13:])
+    assert np.hypot(*(recs[-1].tip - shifted[-1])) * PIXEL_MM < 0.1
+    # without re-acquisition the tracker would stay locked out
+    recs = track(_frames(20), fps=10.0, pixel_mm=PIXEL_MM, locate_fn=Scripted(script),
+                 settings=TrackerSettings(reacquire_after=None))
+    assert all(r.decision == "rejected" for r in recs[10:])
+
+
+def test_previous_axis_is_the_next_frames_hint_and_a_miss_searches_freely():
+    tips, _ = _insertion(8, 30.0, 0.5)
+    script = [(t, 35.0, 0.9) for t in tips]
+    script[4] = None
+    loc = Scripted(script)
+    loc.accepts_hints = True
+    recs = track(_frames(8), pixel_mm=PIXEL_MM, locate_fn=loc)
+    assert "prior_axis" not in loc.calls[0]                  # nothing known yet
+    for k in (1, 2, 3, 6, 7):                                 # after an accepted measurement
+        assert recs[k].prior
+        np.testing.assert_allclose(loc.calls[k]["prior_axis"], recs[k - 1].axis)
+    # frame 4 missed: frame 5 searches without the prior, with the insertion angle only
+    assert "prior_axis" not in loc.calls[5] and not recs[5].prior
+    assert loc.calls[5]["angle_deg"] == pytest.approx(35.0, abs=0.01)
+    # a locate_fn that does not say it takes hints gets none
+    loc = Scripted(script)
+    track(_frames(8), pixel_mm=PIXEL_MM, locate_fn=loc)
+    assert all("prior_axis" not in kw and "angle_deg" not in kw for kw in loc.calls)
+
+
+class _WeakThenConfident:
+    """Frame 0: a weak candidate (score 0.2, not found) from the image border; then confident ones."""
+
+    def __init__(self, tips, u):
+        self.tips, self.u = tips, u
+
+    def __call__(self, image, **kw):
+        k = getattr(self, "k", 0)
+        self.k = k + 1
+        tip = self.tips[k]
+        entry = tip - self.u * (tip[0] / self.u[0])          # on the left border (x = 0)
+        return SimpleNamespace(found=k > 0, tip=tip, score=0.2 if k == 0 else 0.9,
+                               angle_deg=35.0, axis=np.vstack([entry, tip]), reason="weak")
+
+
+def test_first_detection_after_a_tentative_one_starts_with_their_velocity():
+    tips, u = _insertion(3, 10.0, 0.8, start=(40.0, 28.0))
+    recs = track(_frames(3, shape=(200, 200)), fps=10.0, pixel_mm=PIXEL_MM,
+                 locate_fn=_WeakThenConfident(tips, u))
+    assert recs[0].decision == "no estimate" and recs[0].reason.startswith("tentative")
+    assert recs[1].decision == "initialised"
+    # 0.8 mm per 0.1 s = 8 mm/s along the shaft, from the pair (frame 0's weak candidate and frame 1)
+    np.testing.assert_allclose(recs[1].velocity * PIXEL_MM, 8.0 * u, atol=1e-6)

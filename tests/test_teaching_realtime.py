@@ -92,7 +92,7 @@ def test_kalman_matrices_are_eq34_with_the_2x4_h():
 def test_tracking_sample_sequence_matches_readme():
     t = tr.track_sample(1, "difference")
     assert len(t["records"]) == 60 and t["fps"] == 30.0
-    assert t["errors"]["filtered_rms_mm"] == pytest.approx(0.41, abs=0.02)   # README: 0.41 mm
+    assert t["errors"]["filtered_rms_mm"] == pytest.approx(0.37, abs=0.02)   # README: 0.37 mm
     assert t["errors"]["n_needle"] == 57
     t6 = tr.track_sample(6)
     assert list(t6["index"]) == list(range(0, 60, 6)) and t6["fps"] == pytest.approx(5.0)
@@ -126,7 +126,7 @@ def test_refilter_constant_velocity_is_exact():
 def test_render_kalman_lag_and_explorer():
     rms = lambda fig: float(fig.axes[0].get_title().split("RMS")[1].split("mm")[0])  # noqa: E731
     default = rms(tr.render_kalman())
-    assert default == pytest.approx(0.41, abs=0.03)      # the tracker's defaults, README 0.41 mm
+    assert default == pytest.approx(0.38, abs=0.03)      # the tracker's Q and R along the shaft
     assert rms(tr.render_kalman(3.0, 2.0)) > 2 * default  # small q/r: lags behind the stop
     with pytest.raises(ValueError):
         tr.render_kalman(0.0, 0.5)

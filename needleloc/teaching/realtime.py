@@ -447,14 +447,18 @@ def ideal_speedups(stage_ms=None, ks=(1, 2, 3, 4, 6), cores=None):
 
 # ============================================================================ timing runs (Fig. 28)
 def time_runs(frames, *, k: int = 2, repeats: int = 3, pixel_mm: float = 0.06,
-              backends=("thread", "process")):
+              backends=("thread", "process"), ceiling: bool = False):
     """Sequential against pipelined processing of ``frames`` on this machine.
 
-    Per repeat, interleaved: one sequential pass (OpenCV 1 thread), then one
-    pipelined pass per backend (:class:`needleloc.pipeline.Pipeline` threads,
-    :class:`needleloc.pipeline.ProcessPipeline` processes), bins packed from
-    the stage means of a first sequential pass. Timings on a shared machine
-    are noisy: compare within a repeat.
+    The toolkit's one benchmark, :func:`needleloc.pipeline.benchmark` (the one
+    ``needleloc bench`` runs), in the notebook's form. Per repeat, interleaved:
+    one sequential pass (OpenCV 1 thread), then one pipelined pass per
+    backend (:class:`needleloc.pipeline.Pipeline` threads,
+    :class:`needleloc.pipeline.ProcessPipeline` processes started by
+    forkserver), bins packed from the stage means of the first sequential
+    pass; with ``ceiling`` also two processes on alternate whole frames (the
+    machine's ceiling). Timings on a shared machine are noisy: compare within
+    a repeat.
 
     Parameters
     ----------
@@ -464,6 +468,8 @@ def time_runs(frames, *, k: int = 2, repeats: int = 3, pixel_mm: float = 0.06,
     repeats : int
     pixel_mm : float
     backends : tuple of {"thread", "process"}
+    ceiling : bool
+        Measure the frame-parallel ceiling too (``ceiling_ms``).
 
     Returns
     -------
@@ -472,15 +478,11 @@ def time_runs(frames, *, k: int = 2, repeats: int = 3, pixel_mm: float = 0.06,
         (T / max bin), ``runs``: name -> list of
         :class:`needleloc.pipeline.RunStats` (one per repeat; names
         ``"sequential"``, ``"pipeline (threads)"``, ``"pipeline (processes)"``),
-        ``identical`` (the pipelines gave the sequential answers).
+        ``identical`` (the pipelines gave the sequential answers),
+        ``ceiling_ms`` (list, empty without ``ceiling``) and ``result`` (the
+        :class:`needleloc.pipeline.BenchResult`).
     """
-    import time
-
-    import cv2
-
-    from needleloc.locate import localizer_stages
-    from needleloc.pipeline import (bin_times, localizer_pipeline, pack_bins,
-                                    run_sequential, summarize)
+    from needleloc.pipeline import LocalizerStages, benchmark
 
     frames = list(frames)
     if not frames:
@@ -488,36 +490,17 @@ def time_runs(frames, *, k: int = 2, repeats: int = 3, pixel_mm: float = 0.06,
     for b in backends:
         if b not in ("thread", "process"):
             raise ValueError("backends must be 'thread' and/or 'process'")
-    stages = localizer_stages(pixel_mm)
-    names = [s.name for s in stages]
-    nt = cv2.getNumThreads()
-
-    runs = {"sequential": []}
-    label = {"thread": "pipeline (threads)", "process": "pipeline (processes)"}
-    for b in backends:
-        runs[label[b]] = []
-    identical = True
-    try:
-        cv2.setNumThreads(1)
-        first = list(run_sequential(frames, stages))           # warm-up and stage means
-        means = [float(np.mean([r.stage_ms.get(n, 0.0) for r in first])) for n in names]
-        bins = pack_bins(means, int(k))
-        for _ in range(int(repeats)):
-            t0 = time.perf_counter()
-            seq = list(run_sequential(frames, stages))
-            runs["sequential"].append(summarize(seq, t_begin=t0))
-            for b in backends:
-                with localizer_pipeline(stages, bins, b) as p:
-                    out = p.run(frames)
-                runs[label[b]].append(p.stats)
-                identical &= len(out) == len(seq) and all(
-                    x.ok and y.ok and x.value.to_dict() == y.value.to_dict()
-                    for x, y in zip(seq, out))
-    finally:
-        cv2.setNumThreads(nt)
-    bt = bin_times(means, bins)
-    return dict(bins=[[names[i] for i in b] for b in bins], bin_ms=bt,
-                ideal_speedup=float(sum(bt) / max(bt)), runs=runs, identical=bool(identical))
+    res = benchmark(frames, stages=LocalizerStages(pixel_mm), bins=int(k), repeat=int(repeats),
+                    backends=tuple(backends), ceiling=bool(ceiling) and "process" in backends)
+    names = list(res.stage_names)
+    runs = {"sequential": res.runs["sequential"]}
+    for b, lab in (("thread", "pipeline (threads)"), ("process", "pipeline (processes)")):
+        if b in backends:
+            runs[lab] = res.runs[lab]
+    bt = list(res.bin_ms)
+    return dict(bins=[[names[i] for i in b] for b in res.bins], bin_ms=bt,
+                ideal_speedup=float(sum(bt) / max(bt)), runs=runs, identical=bool(res.identical),
+                ceiling_ms=list(res.ceiling_ms), result=res)
 
 
 def runs_table(timing: dict):
@@ -535,10 +518,14 @@ def runs_table(timing: dict):
     seq = np.array([s.ms_per_frame for s in timing["runs"]["sequential"]])
     rows = []
     for name, stats in timing["runs"].items():
-        ms = np.array([s.ms_per_frame if name == "sequential" else s.steady_ms for s in stats])
+        ms = np.array([s.ms_per_frame if name.startswith("sequential") else s.steady_ms for s in stats])
         rows.append(dict(run=name, ms_per_frame=float(np.median(ms)),
                          speedup=float(np.median(seq / ms)),
                          latency_ms=float(np.mean([np.mean(s.latency_ms) for s in stats]))))
+    if timing.get("ceiling_ms"):
+        c = np.asarray(timing["ceiling_ms"], float)
+        rows.append(dict(run="ceiling: processes on alternate whole frames", ms_per_frame=float(np.median(c)),
+                         speedup=float(np.median(seq[:len(c)] / c)), latency_ms=float("nan")))
     rows.append(dict(run="source, C++, 4 bins (sequential 35.01 ms)", ms_per_frame=13.28,
                      speedup=35.01 / 13.28, latency_ms=float("nan")))
     return pd.DataFrame(rows).set_index("run")

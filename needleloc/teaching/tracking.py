@@ -412,7 +412,8 @@ def fig22_tracking(step: int = 6, measure: str = "difference"):
     fig = _figure(12, 4.4)
     a0, a1 = fig.subplots(1, 2, width_ratios=[1.3, 1])
     a0.imshow(seq["images"][idx[-1]], cmap="gray", vmin=0, vmax=255)
-    m = np.array([r.measured if r.measured is not None else [np.nan] * 2 for r in recs], float)
+    m = np.array([r.measured if (r.measured is not None and r.found) else [np.nan] * 2 for r in recs],
+                 float)                                  # the accepted measurements
     f = np.array([r.tip if r.tip is not None else [np.nan] * 2 for r in recs], float)
     a0.plot(tips[:, 0], tips[:, 1], "+", color="lime", ms=9, label="true tip")
     a0.plot(m[:, 0], m[:, 1], "*", color="yellow", ms=6, ls="none", label="measured")
@@ -442,7 +443,7 @@ def fig22_tracking(step: int = 6, measure: str = "difference"):
 
 
 def refilter(measured_px, fps: float, *, accel_std_mm_s2: float = 100.0,
-             measurement_noise_mm: float = 0.5, pixel_mm: float = 0.06,
+             measurement_noise_mm: float = 0.3, pixel_mm: float = 0.06,
              gate: bool = True) -> np.ndarray:
     """Re-run the tracker's Kalman filter on stored measurements.
 
@@ -454,33 +455,39 @@ def refilter(measured_px, fps: float, *, accel_std_mm_s2: float = 100.0,
         Frame rate (frames/s).
     accel_std_mm_s2 : float
         Process noise: white-noise acceleration std (mm/s^2), the Q of
-        :func:`needleloc.track.make_kalman`.
+        :func:`needleloc.track.make_kalman` (isotropic here: the plain
+        constant-velocity model of eq. 34, as in Fig. 22).
     measurement_noise_mm : float
         Measurement noise std (mm), R = sigma^2 I.
     pixel_mm : float
     gate : bool
-        Keep the tracker's 99 % innovation gate (and its re-initialisation).
+        Keep the tracker's innovation gate (99 % chi-square, bounded in mm).
 
     Returns
     -------
     ndarray (n, 2)
         Filtered tip (px) after each frame; NaN before the first measurement.
     """
-    from needleloc.track import make_kalman
+    from dataclasses import replace
 
-    kw = {} if gate else dict(gate_chi2=None)
-    kf = make_kalman(fps, pixel_mm, accel_std_mm_s2=accel_std_mm_s2,
-                     measurement_noise_mm=measurement_noise_mm, **kw)
+    from needleloc.track import DEFAULT_TRACKER, make_kalman
+
+    s = replace(DEFAULT_TRACKER, accel_std_mm_s2=float(accel_std_mm_s2),
+                measurement_noise_mm=float(measurement_noise_mm),
+                measurement_across_mm=float(measurement_noise_mm))
+    kf = make_kalman(fps, s)
+    if not gate:
+        kf.gate_chi2 = kf.gate_min = kf.gate_max = None
     out = np.full((len(measured_px), 2), np.nan)
     for i, z in enumerate(measured_px):
         kf.predict()
-        kf.update(None if z is None else np.asarray(z, float))
+        kf.update(None if z is None else np.asarray(z, float) * pixel_mm)
         if kf.initialized:
-            out[i] = kf.position
+            out[i] = kf.position / pixel_mm
     return out
 
 
-def render_kalman(accel_std_mm_s2: float = 100.0, measurement_noise_mm: float = 0.5):
+def render_kalman(accel_std_mm_s2: float = 100.0, measurement_noise_mm: float = 0.3):
     """Widget callback: the tracker's Kalman filter on the sample sequence's measurements.
 
     The measurements (difference to the first frame, all 60 frames, 30 fps)
@@ -499,7 +506,7 @@ def render_kalman(accel_std_mm_s2: float = 100.0, measurement_noise_mm: float = 
         raise ValueError("accel_std_mm_s2 and measurement_noise_mm must be > 0")
     seq = sample_sequence()
     t = track_sample(1, "difference")
-    meas = [rec.measured for rec in t["records"]]
+    meas = [rec.measured if rec.found else None for rec in t["records"]]   # the accepted ones
     f = refilter(meas, t["fps"], accel_std_mm_s2=a, measurement_noise_mm=r,
                  pixel_mm=seq["pixel_mm"])
     tips = t["tips"]
@@ -524,7 +531,7 @@ def render_kalman(accel_std_mm_s2: float = 100.0, measurement_noise_mm: float = 
 
 
 def make_kalman_explorer(accel_std_mm_s2: float = 100.0,
-                         measurement_noise_mm: float = 0.5) -> Explorer:
+                         measurement_noise_mm: float = 0.3) -> Explorer:
     """Explorer of :func:`render_kalman`: log sliders for Q (mm/s^2) and R (mm)."""
     import ipywidgets as w
 
