@@ -51,7 +51,7 @@
     sequential, output intervals pipelined). The pipelined part needs the real
     localizer: with ``_locate`` replaced (the tests' stand-in) it is left out.
 
-Coordinates are SPEC section 1 pixels (x = column, y = row, origin at the
+Coordinates are pixels as in conventions C1 of docs/errata.md (x = column, y = row, origin at the
 centre of the top-left pixel); angles in degrees in [0, 180).
 """
 
@@ -71,7 +71,7 @@ from needleloc._argtypes import int_at_least, positive_float
 
 from needleloc.io import ImageReadError, read_image
 
-# The source's timings (C++/OpenCV, Xeon E5-2620 2 GHz, SPEC 3), for the bench printout.
+# The source's timings (C++/OpenCV, Xeon E5-2620 2 GHz; reference figures in docs/errata.md), for the bench printout.
 SOURCE_TIMINGS_MS = {
     "axis": (17.00, 2.03),
     "tip": (12.95, 1.54),
@@ -467,7 +467,7 @@ def _print_pipeline(out) -> None:
     print(f"  speedup (median of {len(out['speedup_per_repeat'])} repeats) {out['speedup']:.2f} vs sequential, {out['speedup_vs_threaded']:.2f} vs threaded "
           f"sequential (ideal {out['ideal_speedup']:.2f} from the bins); results identical: "
           f"{out['results_identical']}")
-    print("  source: 35.01 -> 13.28 ms with 4 bins (62 % cut; '56 %' is the 4T -> 1.75T schema, SPEC 2.11)")
+    print("  source: 35.01 -> 13.28 ms with 4 bins (62 % cut; '56 %' is the 4T -> 1.75T schema, errata E11)")
 
 
 def _run_pipeline_bench(frames, args) -> dict:

@@ -7,7 +7,7 @@ Ground-truth format (``truth.json``, as written by ``data/generate_samples.py``)
                  "tip_mm": [..], "angle_deg": 32.4, "medium": "gelatin"},
                 {"image": "empty.png", "needle": false, "medium": "water"}, ...]}
 
-Pixel coordinates follow SPEC section 1 (x = column, y = row, origin at the
+Pixel coordinates follow conventions C1 of docs/errata.md (x = column, y = row, origin at the
 centre of the top-left pixel). Image paths are relative to the folder of the
 JSON file (absolute paths are kept). For needle images ``tip`` is required,
 and ``angle_deg`` or ``entry`` (the angle is then ``atan2`` of entry -> tip,
@@ -115,7 +115,7 @@ class TruthImage:
     tip, entry : numpy.ndarray or None
         ``[x, y]`` px (entry is where the shaft crosses the image border).
     angle_deg : float or None
-        Needle angle in [0, 180) (SPEC 1).
+        Needle angle in [0, 180) (conventions C3).
     tip_mm : numpy.ndarray or None
         As given in the file (not used for the errors).
     medium : str or None

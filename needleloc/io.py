@@ -1,7 +1,7 @@
 """Image input for needleloc: explicit conversion to 8-bit greyscale and file reading.
 
 Every needleloc function works on 2-D ``uint8`` greyscale images indexed
-``img[y, x]`` (row, column; SPEC section 1). :func:`as_gray_u8` is the single
+``img[y, x]`` (row, column; conventions C1). :func:`as_gray_u8` is the single
 place where other inputs are converted, each conversion explicit and
 documented, and where bad input is rejected with a ``ValueError`` or
 ``TypeError`` that names the problem. :func:`read_image` reads a file into

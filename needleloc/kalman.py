@@ -1,11 +1,11 @@
 """Constant-velocity Kalman filter for the needle tip (thesis section 5.1, eq. 34).
 
-State ``x = [x, y, vx, vy]`` (px, px/s; x = column, y = row downward, SPEC
-section 1), dynamic model ``x_k = F x_{k-1} + w_k`` and measurement model
+State ``x = [x, y, vx, vy]`` (px, px/s; x = column, y = row downward,
+conventions C1 of docs/errata.md), dynamic model ``x_k = F x_{k-1} + w_k`` and measurement model
 ``z_k = H x_k + v_k`` with ``w ~ N(0, Q)``, ``v ~ N(0, R)``::
 
         [1 0 dt  0]            [1 0 0 0]
-    F = [0 1  0 dt]  (the      H = [0 1 0 0]   (2 x 4, SPEC erratum 9: the
+    F = [0 1  0 dt]  (the      H = [0 1 0 0]   (2 x 4, errata E9: the
         [0 0  1  0]   thesis'A)                 thesis prints a 4 x 1 column)
         [0 0  0  1]
 

@@ -54,7 +54,7 @@ ROOT = Path(__file__).resolve().parents[1]
 NOTEBOOKS = ROOT / "notebooks"
 SEQUENCE = ROOT / "data" / "sequence"
 
-#: The source's figures the summary is set against (thesis chapter VI, SPEC section 3).
+#: The source's figures the summary is set against (thesis chapter VI; reference figures in docs/errata.md).
 SOURCE = {
     "angle_rms_deg": 2.29, "tip_rms_mm": 1.17, "detection": "1417/1417",
     "tracking_rms_mm": "0.25-0.84 (simulation)",
@@ -115,7 +115,7 @@ def format_evaluation(rows) -> str:
         lines.append(f"{r['set']:<26} {str(m['n_detected']) + '/' + str(nn) if nn else '-':>7} "
                      f"{m['n_within_5deg'] if nn else '-':>8} "
                      f"{_f(m.get('angle_rms_deg'), 2, ' deg') if nn else '-':>9} {tip_s if nn else '-':>10} "
-                     f"{r['n_within_tip'] if nn else '-':>10} "
+                     f"{r['n_within_tip'] if nn and tip is not None else '-':>10} "
                      f"{str(m['n_rejected']) + '/' + str(m['n_no_needle']) if m['n_no_needle'] else '-':>8}")
     lines += ["", "Targets (issue 10): evaluation sets >= 95 % found, >= 90 % within 5 deg, median tip <= 1 mm, "
               "RMS angle <= 1 deg, every no-needle frame rejected; real frames: every axis within 5 deg and "

@@ -9,7 +9,7 @@ bins of equal time ``T/k`` a new result comes out every ``T/k`` once the
 pipeline is full, while each frame still takes ``T`` from entry to result
 (latency).
 
-What the source's numbers mean (SPEC section 2 item 11): four frames in
+What the source's numbers mean (errata E11): four frames in
 ``1.75 T`` instead of ``4 T`` is a 56 % cut; the measured
 35.01 -> 13.28 ms per frame is a 62 % cut. Both are best cases for 4 bins on
 a machine with at least 4 cores: the steady state of ``k`` perfect bins is

@@ -59,7 +59,7 @@ convention, :func:`needleloc.gabor.theta_from_angle`). The two agree only at
 45 and 135 deg, which is where the source's examples lie (Fig. 13: 135.34
 deg); at 30 deg the printed formula is 30 deg off. (With ``v`` in image
 coordinates, rows down, it gives ``a + 180``: right at no angle.) This module
-therefore uses the corrected mapping (SPEC erratum 8)::
+therefore uses the corrected mapping (errata E8)::
 
     angle_deg = atan2(v_y, v_x) mod 180     (image coordinates, y = row, down)
     theta_deg = angle_deg + 90              (Gabor orientation, deg in [90, 270))

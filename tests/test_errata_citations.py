@@ -16,23 +16,9 @@ from phantomkit.cli import main as phantomkit_main
 ROOT = Path(__file__).resolve().parent.parent
 ERRATA = ROOT / "docs" / "errata.md"
 
-#: Files whose "SPEC" citations are fixed on another branch (they are being changed
-#: there; editing them here would make a conflict). Remove each entry once that
-#: branch is merged and the file no longer says "SPEC".
-NOT_YET_FIXED = frozenset({
-    "needleloc/cli.py",
-    "needleloc/evaluate.py",
-    "needleloc/io.py",
-    "needleloc/kalman.py",
-    "needleloc/mainjob.py",
-    "needleloc/pipeline.py",
-    "needleloc/sequence.py",
-    "needleloc/teaching/realtime.py",
-    "needleloc/teaching/tracking.py",
-    "notebooks/05_sequences_tracking.ipynb",
-    "notebooks/06_real_time.ipynb",
-    "notebooks/solutions/06_real_time.ipynb",
-})
+#: Files allowed to still say "SPEC" (none: every citation points to docs/errata.md; a
+#: file listed here must exist, see test_allow_list_names_existing_files).
+NOT_YET_FIXED = frozenset()
 
 TEXT_SUFFIXES = (".py", ".ipynb", ".md", ".csv", ".json", ".txt")
 

@@ -624,7 +624,7 @@ def check_6_2(answer) -> Check:
 
     Reference: 4 frames take ``(4 + 4 - 1) T / 4 = 1.75 T`` instead of ``4 T``
     (56.25 % less, the source's "56 %"); in the steady state one frame
-    leaves every ``T / 4`` (75 % less). SPEC section 2 item 11.
+    leaves every ``T / 4`` (75 % less). Errata E11.
     """
     k = 4
     first = 100.0 * (1 - (k + k - 1) / k / k)       # 1.75 T / 4 T

@@ -8,7 +8,7 @@ functions the tests call without a kernel:
   :func:`fig13_sequence_angle` (Fig. 13), :func:`render_difference` and
   :func:`make_difference_explorer` (frame step ``k`` and the part of the
   difference), :func:`eq18_19_table` (the printed eqs. 18-19 against the
-  corrected mapping, SPEC erratum 8);
+  corrected mapping, errata E8);
 * the constant-velocity Kalman tracker (section 5.1, eq. 34) on the sample
   sequence ``data/sequence``: :func:`track_sample`, :func:`tracking_table`,
   :func:`fig22_tracking` (Fig. 22, dt = 0.2 s), :func:`render_kalman` and
@@ -277,7 +277,7 @@ def make_difference_explorer(k: int = 30, part: str = "positive") -> Explorer:
 
 
 def eq18_19_table(angles_deg=(15, 30, 45, 60, 120, 135, 150, 165)):
-    """Eqs. (18)-(19) as printed against the corrected mapping (SPEC erratum 8).
+    """Eqs. (18)-(19) as printed against the corrected mapping (errata E8).
 
     For a needle at ``a = angle_deg`` the principal eigenvector in image
     coordinates is ``(cos a, sin a)``; the printed formula is evaluated on it
@@ -309,7 +309,7 @@ def eq18_19_table(angles_deg=(15, 30, 45, 60, 120, 135, 150, 165)):
 def kalman_matrices(dt: float = 0.2):
     """``F`` (the source's A) and ``H`` of eq. (34) for a frame interval ``dt`` (s), as DataFrames.
 
-    ``H`` is the 2 x 4 matrix of SPEC erratum 9 (the source prints a column).
+    ``H`` is the 2 x 4 matrix of errata E9 (the source prints a column).
     """
     import pandas as pd
 
@@ -1051,7 +1051,7 @@ def check_5_3(answer) -> Check:
     if near(180.0 - ref):
         return Check(False, f"{a:.2f} deg = 180 - the answer: you flipped the sign of y (a y-up "
                      "frame, as eq. 18's -v21 implies). In image coordinates rows grow "
-                     "downward (SPEC item 8): angle_deg = atan2(v_y, v_x) mod 180.")
+                     "downward (errata E8): angle_deg = atan2(v_y, v_x) mod 180.")
     if near(ref + 90.0):
         return Check(False, f"{a:.2f} deg is 90 deg off: either the minor eigenvector (the "
                      "smaller eigenvalue, across the needle) or the Gabor orientation theta = "
