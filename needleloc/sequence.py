@@ -753,8 +753,11 @@ class DifferenceLocator:
         Smallest correlation with the reference away from the needle.
     locate_fn : callable or None
         The fallback localizer (default :func:`needleloc.locate.locate`).
-    **params
-        Passed to :func:`difference_tip` (``thickness_px``, ``smooth_px``, ``min_z``, ...).
+    thickness_px, smooth_px, open_px, min_pixels, min_z
+        Passed to :func:`difference_tip`, with its defaults: the needle band
+        thickness (px; None: 0.7 mm at the pixel size), the smoothing and
+        opening of :func:`binarize_difference` (px), its least component
+        size (px) and the detection threshold on the shaft contrast.
 
     Attributes
     ----------
@@ -771,7 +774,8 @@ class DifferenceLocator:
 
     def __init__(self, reference=None, *, fallback: bool = True, check_reference: bool = True,
                  max_entry_gap_mm: float = 3.0, min_correlation: float = 0.8, locate_fn=None,
-                 **params):
+                 thickness_px: float | None = None, smooth_px: float = 2.0, open_px: int = 5,
+                 min_pixels: int = 50, min_z: float = 10.0):
         if not (float(max_entry_gap_mm) > 0):
             raise ValueError("max_entry_gap_mm must be > 0 (mm)")
         if not (-1.0 <= float(min_correlation) <= 1.0):
@@ -781,7 +785,8 @@ class DifferenceLocator:
         self.max_entry_gap_mm = float(max_entry_gap_mm)
         self.min_correlation = float(min_correlation)
         self.locate_fn = locate_fn
-        self.params = params
+        self.params = dict(thickness_px=thickness_px, smooth_px=float(smooth_px), open_px=int(open_px),
+                           min_pixels=int(min_pixels), min_z=float(min_z))
         self.reset(reference)
 
     def reset(self, reference=None):

@@ -309,3 +309,20 @@ def test_difference_locator_falls_back_when_the_probe_moves():
     loc = DifferenceLocator(fallback=False)
     [loc(f, pixel_mm=PIXEL_MM) for f in frames]
     assert loc.fallback_reason is None
+
+
+def test_difference_locator_takes_difference_tip_keywords_explicitly():
+    s = synthetic_sequence(np.concatenate([np.zeros(2), 150 + 8.0 * np.arange(3)]), angle_deg=35, rng=6)
+    # an unreachable detection threshold: the difference finds nothing, and without the
+    # fallback nothing is found
+    plain = DifferenceLocator(fallback=False)
+    assert all([plain(f, pixel_mm=PIXEL_MM) for f in s.frames][k].found for k in (2, 3, 4))
+    loc = DifferenceLocator(fallback=False, min_z=1e6)
+    assert not any([loc(f, pixel_mm=PIXEL_MM) for f in s.frames][k].found for k in (2, 3, 4))
+    # the same keyword passed to difference_tip itself gives the same answer frame by frame
+    ref = s.frames[0]
+    for f in s.frames[2:]:
+        assert not difference_tip(f, ref, pixel_mm=PIXEL_MM, min_z=1e6).found
+    # a misspelt keyword is an error naming it, not silently passed on
+    with pytest.raises(TypeError, match="min_zz"):
+        DifferenceLocator(min_zz=3.0)
