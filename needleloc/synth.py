@@ -320,6 +320,27 @@ def _parse_membranes(membranes):
     return out
 
 
+def _speckle_power(amp, psf_px, rng) -> np.ndarray:
+    """Speckle power of an echo amplitude map: complex Gaussian x ``amp``, blurred by the PSF.
+
+    Uniform int8 noise instead of Gaussian (6x faster to draw): after the PSF
+    blur (Gaussian, ``psf_px = (sigma_x, sigma_y)`` px), a weighted sum of ~20
+    independent samples, the field is Gaussian to a very good approximation
+    (central limit), so the envelope is Rayleigh. Normalised to unit RMS for
+    ``amp = 1``.
+    """
+    h, w = amp.shape
+    z = rng.integers(-128, 128, (h, w, 2), dtype=np.int8).astype(np.float32)
+    z *= (amp * np.float32(np.sqrt(0.5) / _INT8_STD))[:, :, None]
+    sx, sy = psf_px
+    kx = cv2.getGaussianKernel(2 * int(np.ceil(3 * sx)) + 1, sx, cv2.CV_32F)
+    ky = cv2.getGaussianKernel(2 * int(np.ceil(3 * sy)) + 1, sy, cv2.CV_32F)
+    zb = cv2.sepFilter2D(z, cv2.CV_32F, kx, ky, borderType=cv2.BORDER_REFLECT)
+    power = zb[:, :, 0] ** 2 + zb[:, :, 1] ** 2
+    power /= np.float32(float((kx ** 2).sum() * (ky ** 2).sum()))
+    return power
+
+
 def _render(shape, *, speckle, noise, layer, sector, rng, needle=None, psf_px=(2.6, 1.1),
             membranes=(), gap_px=0.0):
     """Shared renderer; ``needle`` is None or a dict of the needle geometry."""
@@ -369,17 +390,7 @@ def _render(shape, *, speckle, noise, layer, sector, rng, needle=None, psf_px=(2
     amp = np.sqrt(amp * amp + np.float32(noise) ** 2)  # electronic noise floor (power sum)
 
     # --- speckle: complex Gaussian x amplitude, blurred by the PSF ------------------
-    # Uniform int8 noise instead of Gaussian (6x faster to draw): after the PSF blur,
-    # a weighted sum of ~20 independent samples, the field is Gaussian to a very
-    # good approximation (central limit), so the envelope is Rayleigh.
-    z = rng.integers(-128, 128, (h, w, 2), dtype=np.int8).astype(np.float32)
-    z *= (amp * np.float32(np.sqrt(0.5) / _INT8_STD))[:, :, None]
-    sx, sy = psf_px
-    kx = cv2.getGaussianKernel(2 * int(np.ceil(3 * sx)) + 1, sx, cv2.CV_32F)
-    ky = cv2.getGaussianKernel(2 * int(np.ceil(3 * sy)) + 1, sy, cv2.CV_32F)
-    zb = cv2.sepFilter2D(z, cv2.CV_32F, kx, ky, borderType=cv2.BORDER_REFLECT)
-    power = zb[:, :, 0] ** 2 + zb[:, :, 1] ** 2
-    power /= np.float32(float((kx ** 2).sum() * (ky ** 2).sum()))  # unit RMS for A = 1
+    power = _speckle_power(amp, psf_px, rng)
     db = np.float32(10.0) * np.log10(np.maximum(power, np.float32(1e-12)))
     grey = (db - np.float32(DB_FLOOR)) * np.float32(255.0 / DYNAMIC_RANGE_DB)
     img = np.clip(grey, 0, 255).astype(np.uint8)
@@ -607,13 +618,7 @@ def insert_needle(background, angle_deg: float, tip, *, length_px: float | None 
     _draw_needle(amp, geom, rng)
     amp[~sup] = 0.0
     # speckle of the needle echo (as in _render)
-    z = rng.integers(-128, 128, (h, w, 2), dtype=np.int8).astype(np.float32)
-    z *= (amp * np.float32(np.sqrt(0.5) / _INT8_STD))[:, :, None]
-    sx, sy = psf_px
-    kx = cv2.getGaussianKernel(2 * int(np.ceil(3 * sx)) + 1, sx, cv2.CV_32F)
-    ky = cv2.getGaussianKernel(2 * int(np.ceil(3 * sy)) + 1, sy, cv2.CV_32F)
-    zb = cv2.sepFilter2D(z, cv2.CV_32F, kx, ky, borderType=cv2.BORDER_REFLECT)
-    p_needle = (zb[:, :, 0] ** 2 + zb[:, :, 1] ** 2) / np.float32(float((kx ** 2).sum() * (ky ** 2).sum()))
+    p_needle = _speckle_power(amp, psf_px, rng)
     ref = max(float(np.percentile(bg[sup], 99.0)) if sup.any() else 255.0, float(min_reference))
     ref_db = ref * DYNAMIC_RANGE_DB / 255.0 + DB_FLOOR
     gain = np.float32(10.0 ** ((ref_db + contrast_db) / 10.0))   # power of a unit-amplitude echo
