@@ -76,7 +76,7 @@ from scenes import SCENE_VERSION, synthetic_scene  # noqa: E402
 from needleloc.candidates import LineCandidate, angle_diff_deg  # noqa: E402
 from needleloc.evaluate import load_truth  # noqa: E402
 from needleloc.evidence import FEATURE_NAMES  # noqa: E402
-from needleloc.hypotheses import find_hypotheses, line_tolerance_px, same_line  # noqa: E402
+from needleloc.hypotheses import Hypotheses, find_hypotheses, line_tolerance_px  # noqa: E402
 from needleloc.io import read_image  # noqa: E402
 from needleloc.preprocess import prepare  # noqa: E402
 from needleloc.score import DEFAULT_MODEL_PATH, ScoreModel, hinge_basis, transform_features  # noqa: E402
@@ -301,9 +301,9 @@ def fit(rows: list[dict]):
             # the localizer's decision: the probability of the best candidate's line
             # (needleloc.hypotheses.Hypotheses.line_probability)
             if "x0" in rs[i]:
-                best = _candidate(rs[i])
-                p_line = sum(float(p[j]) for j in range(len(rs))
-                             if j == i or (p[j] > 0 and same_line(best, _candidate(rs[j]), rs[i]["line_tol"])))
+                hyp = Hypotheses(bank=(), candidates=tuple(_candidate(r) for r in rs), evidence=(None,) * len(rs),
+                                 probabilities=p, line_tol_px=rs[i]["line_tol"])
+                p_line = hyp.line_probability
             else:                                  # rows without geometry (a table of features only)
                 p_line = float(p[i])
         found = i is not None and p_line >= 0.5
