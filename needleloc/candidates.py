@@ -361,6 +361,8 @@ def ridge_bank(filled, region_mask, base_factor: float,
     Returns
     -------
     tuple of RidgeMaps, one per scale
+        A scale that the ``work_min_px`` floor makes equal to the previous one
+        is the same object (its candidates would be the previous scale's).
     """
     filled = np.asarray(filled)
     h, w = filled.shape
@@ -373,6 +375,10 @@ def ridge_bank(filled, region_mask, base_factor: float,
         f = min(f, max(h, w) / float(settings.work_min_px)) if max(h, w) / f < settings.work_min_px else f
         f = max(f, 1.0)
         sw, sh = max(int(round(w / f)), 8), max(int(round(h / f)), 8)
+        if out and out[-1].strength.shape == (sh, sw):
+            # the size floor (work_min_px) made this scale the previous one: the same maps
+            out.append(out[-1])
+            continue
         # a coarser scale is reduced from the previous one (a small image, not the frame)
         src, msrc = (filled, mask) if prev is None or sw > prev[1].shape[1] else (prev[1], prev[2])
         small = cv2.resize(src, (sw, sh), interpolation=cv2.INTER_AREA).astype(np.float32)
@@ -514,19 +520,24 @@ def _segment(rm: RidgeMaps, angle_deg, rho, D, bias, roi_mask):
     px = p0[0] + t * d[0]
     py = p0[1] + t * d[1]
     inside = (px >= 0) & (px <= w - 1) & (py >= 0) & (py <= h - 1)
-    if not inside.any():
+    k = np.flatnonzero(inside)
+    if len(k) == 0:
         return None
-    t, px, py = t[inside], px[inside], py[inside]
+    # the samples inside the frame are one run of t
+    t, px, py = t[k[0]:k[-1] + 1], px[k[0]:k[-1] + 1], py[k[0]:k[-1] + 1]
     vals = cv2.remap(rm.strength, px.astype(np.float32)[None, :], py.astype(np.float32)[None, :],
                      cv2.INTER_LINEAR)[0].astype(np.float64)
-    xi = np.clip(np.round(px).astype(int), 0, w - 1)
-    yi = np.clip(np.round(py).astype(int), 0, h - 1)
+    # px, py lie in [0, w - 1] x [0, h - 1]: their rounding needs no clipping
+    xi = np.rint(px).astype(np.intp)
+    yi = np.rint(py).astype(np.intp)
     # only ridge along the line counts: a layer it crosses is a ridge the other way
     dd = np.radians(rm.direction_deg[yi, xi].astype(np.float64) - angle_deg)
     vals *= np.maximum(np.cos(2.0 * dd), 0.0)
-    ok = rm.valid[yi, xi]
-    z = np.where(ok, vals - bias, -bias)
-    C = np.concatenate([[0.0], np.cumsum(z)])
+    vals -= bias
+    z = np.where(rm.valid[yi, xi], vals, -bias)
+    C = np.empty(len(z) + 1)
+    C[0] = 0.0
+    np.cumsum(z, out=C[1:])
     mins = np.minimum.accumulate(C)
     j = int(np.argmax(C - mins))
     gain = float(C[j] - mins[j])
@@ -621,6 +632,8 @@ def line_candidates(bank, *, angle_range_deg=None, roi_mask=None, merge_offset_p
         angle_ok = angle_in_range(np.arange(180.0), lo, hi)
     found = []
     for si, rm in enumerate(bank):
+        if any(rm is bank[k] for k in range(si)):
+            continue                              # a repeated scale finds what it found before
         h, w = rm.strength.shape
         roi_small = None
         if roi_mask is not None:

@@ -251,7 +251,8 @@ def detect_region(image, settings: RegionSettings = RegionSettings()) -> Imaging
     # other textured pieces of the same image (a fan split by an anechoic band) join it when
     # they lie close to it; screen text and panels are farther away
     near = cv2.dilate((lab == best).astype(np.uint8), np.ones((2 * settings.join_distance + 1,) * 2, np.uint8))
-    touching = np.unique(lab[(near > 0) & (lab > 0)])
+    # the labels present near it, ascending (a histogram: faster than np.unique's sort)
+    touching = np.flatnonzero(np.bincount(lab[near > 0], minlength=n)[1:]) + 1
     bx0 = stats[best, cv2.CC_STAT_LEFT]
     bx1 = bx0 + stats[best, cv2.CC_STAT_WIDTH]
 
@@ -264,7 +265,9 @@ def detect_region(image, settings: RegionSettings = RegionSettings()) -> Imaging
             if k == best or (stats[k, cv2.CC_STAT_AREA] >= settings.join_area_fraction * sw * sh
                              and tex_frac[k] >= 0.8 * tex_frac[best]
                              and tex_mean[k] <= 2.0 * tex_mean[best] and within_columns(k))]
-    sel = np.isin(lab, keep).astype(np.uint8)
+    lut = np.zeros(n, np.uint8)
+    lut[np.asarray(keep, dtype=np.intp)] = 1
+    sel = lut[lab]
     # the hull of the pieces' outlines (not of all their blocks: far fewer points)
     contours, _ = cv2.findContours(sel, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
     pts = np.concatenate([c.reshape(-1, 2) for c in contours]).astype(np.int32)
