@@ -149,8 +149,28 @@ class Hypotheses:
             return None
         b = self.candidates[i]
         u = b.direction
-        ends = [np.asarray(q, float) for j in self.line_members for q in (self.candidates[j].start, self.candidates[j].end)]
-        return max(ends, key=lambda q: float((q - b.start) @ u))
+        return self._line_end()[0]
+
+    @property
+    def line_end_sigma_px(self) -> float:
+        """Scale (full-resolution px) of the ridge filter that found :attr:`line_end`: its
+        ``sigma`` times its reduction (0.0 without candidates). The filter blurs the shaft's
+        end over about this length, and the maximum-sum segment stops where the blurred
+        ridge falls below ``segment_bias``: before the end."""
+        i = self.best_index
+        if i is None:
+            return 0.0
+        j = self._line_end()[1]
+        rm = self.bank[self.candidates[j].scale] if self.candidates[j].scale < len(self.bank) else None
+        return 0.0 if rm is None else float(rm.sigma * 0.5 * (rm.factor[0] + rm.factor[1]))
+
+    def _line_end(self):
+        """(deepest end of the line's candidates, index of the candidate it belongs to)."""
+        b = self.candidates[self.best_index]
+        u = b.direction
+        ends = [(np.asarray(q, float), j) for j in self.line_members
+                for q in (self.candidates[j].start, self.candidates[j].end)]
+        return max(ends, key=lambda e: float((e[0] - b.start) @ u))
 
     def ranked(self) -> list[int]:
         """Candidate indices by decreasing probability."""

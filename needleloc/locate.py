@@ -260,7 +260,8 @@ class _Run:
 
     def tip_stage(self):
         self._timed("tip", lambda: setattr(self, "tip", estimate_tip(
-            self.frame, self.axis, candidate_end=self.hyp.line_end, settings=self.settings)))
+            self.frame, self.axis, candidate_end=self.hyp.line_end,
+            candidate_sigma_px=self.hyp.line_end_sigma_px, settings=self.settings)))
 
     def score(self):
         self._timed("score", self._finish)

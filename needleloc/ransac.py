@@ -118,7 +118,8 @@ class LineFit:
 def ransac_line(points_xy, *, threshold_px: float = 3.0, max_trials: int = 200,
                 min_inliers: int = 10, rng=None, angle_prior_deg: float | None = None,
                 angle_tol_deg: float = 90.0, max_points: int = 2000,
-                refit_iterations: int = 2) -> LineFit | None:
+                refit_iterations: int = 2, refit_threshold_px: float | None = None,
+                wide_refit_iterations: int = 3) -> LineFit | None:
     """Robust line fit: RANSAC on point pairs, then a TLS refit on the inliers.
 
     All hypotheses are scored at once (vectorised): each trial draws two
@@ -127,7 +128,13 @@ def ransac_line(points_xy, *, threshold_px: float = 3.0, max_trials: int = 200,
     computed only for the tied trials; then the first trial).
     The best candidate's inliers are refitted by total least squares (PCA,
     :func:`tls_line`), the inliers recomputed on the refit and refitted again
-    (``refit_iterations`` times).
+    (``refit_iterations`` times). With ``refit_threshold_px`` the line is then
+    refitted ``wide_refit_iterations`` more times on the points within that
+    wider distance (a documented departure from the source: an inlier
+    distance narrower than the binarized shaft makes the inliers a slice of
+    it, which can lie tilted inside the band by up to its width over its
+    length; the band's own axis does not), and the inliers are those within
+    ``threshold_px`` of the final line.
 
     Parameters
     ----------
@@ -148,6 +155,10 @@ def ransac_line(points_xy, *, threshold_px: float = 3.0, max_trials: int = 200,
         Hypotheses are scored on a random subset of at most this many points
         (the refit uses all of them).
     refit_iterations : int
+    refit_threshold_px : float or None
+        Distance (px) of the points of the final refits; None: no wide refit
+        (the source's fit).
+    wide_refit_iterations : int
 
     Returns
     -------
@@ -215,6 +226,19 @@ def ransac_line(points_xy, *, threshold_px: float = 3.0, max_trials: int = 200,
             break
         point, direction = _tls_xy(px[mask], py[mask])
         mask = inliers(point, direction)
+    if refit_threshold_px is not None and refit_threshold_px > threshold_px:
+        kept = (point, direction, mask)
+        for _ in range(max(0, int(wide_refit_iterations))):
+            nx_, ny_ = -direction[1], direction[0]
+            wide = np.abs(px * nx_ + py * ny_ - (point[0] * nx_ + point[1] * ny_)) <= refit_threshold_px
+            if np.count_nonzero(wide) < 2:
+                break
+            point, direction = _tls_xy(px[wide], py[wide])
+        narrow = inliers(point, direction)
+        if np.count_nonzero(narrow) >= min_inliers:
+            mask = narrow
+        else:                                      # the wide refit lost the shaft: keep the fit
+            point, direction, mask = kept
     k = int(np.count_nonzero(mask))
     if k < min_inliers:
         return None

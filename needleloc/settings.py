@@ -121,6 +121,13 @@ class RansacSettings:
         turned to the fitted angle (:func:`needleloc.axis.refine_axis`): a
         kernel a degree off the shaft skews its response band, and the fit
         with it.
+    refit_width : float
+        The fitted line is refitted (total least squares, three times) on the
+        white pixels within this many inlier distances of it, and the inliers
+        are then those within one (:func:`needleloc.ransac.ransac_line`'s
+        ``refit_threshold_px``): the inlier distance lambda / 4 is narrower
+        than the binarized shaft, whose inliers then form a slice that can
+        lie tilted inside it. 1: the source's fit.
     """
 
     threshold_px: float | None = None
@@ -130,10 +137,14 @@ class RansacSettings:
     band_px: float | None = None
     max_gap_px: float | None = None
     refine_passes: int = 1
+    refit_width: float = 2.0
 
     def __post_init__(self):
         for n in ("threshold_px", "band_px", "max_gap_px"):
             _positive_or_none("RansacSettings", n, getattr(self, n))
+        if (isinstance(self.refit_width, bool) or not isinstance(self.refit_width, (int, float))
+                or not (math.isfinite(self.refit_width) and self.refit_width >= 1.0)):
+            raise ValueError(f"RansacSettings.refit_width must be a finite number >= 1, got {self.refit_width!r}")
         if self.trials < 1 or self.min_inliers < 2:
             raise ValueError("RansacSettings.trials must be >= 1 and min_inliers >= 2")
         if not (isinstance(self.refine_passes, (int, np.integer)) and self.refine_passes >= 0):
@@ -156,17 +167,32 @@ class TipSettings:
     snap_to_run_end : bool
         Move the eq. (33) argmax to the end of its white run.
     refine_tip : bool
-        Then to the half-level crossing of the shaft response.
+        Then to the half-level crossing of the shaft response, and take the
+        median of three estimates (:mod:`needleloc.tip`, step 7).
+    candidate_end_shift : float
+        The third estimate, the distal end of the candidate segment, is moved
+        this many of its ridge filter's scales (``sigma`` x reduction, full px)
+        along the axis: the filter blurs the shaft's end and the segment stops
+        before it (on the development sets by 0.8-1.5 scales, median).
+    tip_centre_wavelengths : float
+        The tip is centred across the shaft on this many wavelengths of shaft
+        before it (0: on the whole visible run, as the axis).
     """
 
     roi_thickness_px: float | None = None
     extension_px: float | None = None
     snap_to_run_end: bool = True
     refine_tip: bool = True
+    candidate_end_shift: float = 1.0
+    tip_centre_wavelengths: float = 2.0
 
     def __post_init__(self):
         for n in ("roi_thickness_px", "extension_px"):
             _positive_or_none("TipSettings", n, getattr(self, n))
+        for n in ("candidate_end_shift", "tip_centre_wavelengths"):
+            v = getattr(self, n)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"TipSettings.{n} must be a finite number >= 0, got {v!r}")
 
 
 @dataclass(frozen=True)

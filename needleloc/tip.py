@@ -27,13 +27,19 @@ Steps of :func:`estimate_tip`:
    re-fitted to the shaft's brightness ridge along its whole visible run
    (:func:`centreline`: a degree off over a long shaft puts its far end off
    the ROI), and at the end moved onto the shaft's brightness maximum across
-   the ROI. The entry point is the proximal end of the visible shaft on the
-   centred axis.
+   the ROI (the profile smoothed by a Gaussian of lambda / 12, its peak found
+   to a fraction of a pixel). The entry point is the proximal end of the visible shaft on the
+   centred axis; the tip is centred on the maximum across the last
+   ``TipSettings.tip_centre_wavelengths`` wavelengths of shaft before it
+   (within lambda / 2 of the axis: a slightly bent or beaded shaft, or an
+   axis a fraction of a degree off, puts the whole run's maximum beside the
+   tip).
 7. **Three estimates, their median** (a departure from the source, switched
    with ``refine_tip``): where the shaft ends is also the column of the one
    brightness step that best explains the profile along the centred axis
    (:func:`step_tip`, least squares), and the distal end of the candidate
-   segment the axis came from; the tip is the median of the three along the
+   segment the axis came from, moved one ridge-filter scale on (the filter's
+   blur shortens the segment, ``TipSettings.candidate_end_shift``); the tip is the median of the three along the
    axis, so that one estimate's outlier (a dim stretch of shaft, a bright
    structure beyond the tip) cannot move it.
 """
@@ -72,6 +78,8 @@ class TipEstimate:
         Corners of the eq. (20) rectangle (px).
     centre_shift_px : float
         How far the axis was moved across onto the shaft (px).
+    tip_shift_px : float
+        How far the tip was moved across onto the shaft's end (px, step 6).
     strip : Strip
         The ROI resampled along the axis (the preprocessed frame).
     response : ndarray
@@ -92,6 +100,7 @@ class TipEstimate:
     entry: np.ndarray
     roi: np.ndarray
     centre_shift_px: float
+    tip_shift_px: float
     strip: _roi.Strip
     response: np.ndarray
     binary: np.ndarray
@@ -258,6 +267,24 @@ def step_tip(profile, c_first, min_seg, window=None):
     return float(a + k[j])
 
 
+def _across_kernel(lambd):
+    """Smoothing of a brightness profile across the shaft: a Gaussian of lambda / 12 (a
+    quarter of the shaft's echo; a box as wide as the echo would make its peak a plateau,
+    whose first sample is not its centre)."""
+    gs = lambd / 12.0
+    r = max(int(math.ceil(3 * gs)), 1)
+    t = np.arange(-r, r + 1, dtype=np.float64)
+    k = np.exp(-t * t / (2 * gs * gs))
+    return k / k.sum()
+
+
+def _peak_in(profile, lo, hi):
+    """Position of the maximum of ``profile[lo:hi + 1]`` (an index into ``profile``),
+    refined by a parabola unless it lies at either end of the range."""
+    k = lo + int(np.argmax(profile[lo:hi + 1]))
+    return refine_peak(profile, k) if lo < k < hi else float(k)
+
+
 def _run_end(row, col, max_gap):
     """Last white position of the run through ``col`` (gaps up to ``max_gap`` bridged)."""
     w = np.nonzero(row)[0]
@@ -343,7 +370,7 @@ def centreline(frame: Frame, axis: AxisFit, *, max_tilt_deg: float = 4.0):
     return q0, d, 0.0, float(np.hypot(*(q1 - q0)))
 
 
-def estimate_tip(frame: Frame, axis: AxisFit, *, candidate_end=None,
+def estimate_tip(frame: Frame, axis: AxisFit, *, candidate_end=None, candidate_sigma_px: float = 0.0,
                  settings: LocalizerSettings = DEFAULT_SETTINGS) -> TipEstimate | None:
     """Tip and visible entry of the needle on ``axis`` (steps in the module docstring).
 
@@ -354,6 +381,11 @@ def estimate_tip(frame: Frame, axis: AxisFit, *, candidate_end=None,
     candidate_end : (2,) or None
         The distal end of the candidate segment the axis came from (px): the
         third estimate of step 7.
+    candidate_sigma_px : float
+        Scale of the ridge filter that found ``candidate_end`` (full px,
+        :attr:`needleloc.hypotheses.Hypotheses.line_end_sigma_px`): the end
+        is moved ``settings.tip.candidate_end_shift`` times this along the
+        axis, since the filter's blur shortens the segment.
     settings : LocalizerSettings
 
     Returns None when the axis is too short for a ROI.
@@ -393,13 +425,14 @@ def estimate_tip(frame: Frame, axis: AxisFit, *, candidate_end=None,
     c_last = s1 - s_start
     # centre the axis on the shaft: brightness profile across the strip
     prof = strip.image[:, kr + int(c_first):kr + max(int(c_last), int(c_first) + 1)].mean(axis=1)
-    box = max(int(round(lambd / 2)), 1)
-    pbox = np.convolve(prof, np.ones(box) / box, mode="same")
+    kern = _across_kernel(lambd)
+    pbox = np.convolve(prof, kern, mode="same")
     exp_c = half - lambd / 4.0
     r_lo, r_hi = int(math.floor(exp_c - lambd / 4.0)), int(math.ceil(exp_c + lambd / 4.0))
     r_lo, r_hi = max(r_lo, 0), min(r_hi, len(pbox) - 1)
-    rc = r_lo + int(np.argmax(pbox[r_lo:r_hi + 1])) if r_hi >= r_lo else half
-    shift = float(rc - half)
+    rc = _peak_in(pbox, r_lo, r_hi) if r_hi >= r_lo else float(half)
+    shift = rc - half
+    rc = int(round(rc))
     # binarization with the axis stage's scale and thresholds (rank identity for the median)
     cs = slice(kr, strip.image.shape[1] - kr)
     band_u8 = cv2.convertScaleAbs(np.maximum(np.nan_to_num(sresp[lo_r:band_stop]), 0.0), alpha=gab.u8_scale)
@@ -429,14 +462,26 @@ def estimate_tip(frame: Frame, axis: AxisFit, *, candidate_end=None,
         if col_step is not None:
             est.append(col_step)
         if candidate_end is not None:
-            est.append(float((np.asarray(candidate_end, dtype=float) - p_start) @ u))
+            est.append(float((np.asarray(candidate_end, dtype=float) - p_start) @ u)
+                       + settings.tip.candidate_end_shift * float(candidate_sigma_px))
         col = float(np.median(est)) if len(est) == 3 else col
-    tip = p_start + col * u + shift * fit.normal
+    # the tip itself is centred on the shaft's last 2 lambda: a slightly bent or beaded shaft,
+    # or an axis a fraction of a degree off, puts the whole run's maximum beside the tip
+    tip_shift = shift
+    wl = settings.tip.tip_centre_wavelengths
+    c1 = int(round(col)) + kr
+    c0 = max(int(round(col - wl * lambd)) + kr, kr)
+    if wl > 0 and c1 - c0 >= 3:
+        lp = np.convolve(strip.image[:, c0:c1].mean(axis=1), kern, mode="same")
+        q_lo = max(int(math.floor(rc - lambd / 2.0)), 0)
+        q_hi = min(int(math.ceil(rc + lambd / 2.0)), len(lp) - 1)
+        tip_shift = _peak_in(lp, q_lo, q_hi) - half
+    tip = p_start + col * u + tip_shift * fit.normal
     tip = np.clip(tip, [0.0, 0.0], [w - 1.0, h - 1.0])
     entry = fit.point + s0 * u + shift * fit.normal
     entry = np.clip(entry, [0.0, 0.0], [w - 1.0, h - 1.0])
     return TipEstimate(tip=tip, entry=entry, roi=_roi.roi_corners(p_start, p_end, N),
-                       centre_shift_px=shift, strip=strip, response=sresp, binary=tbin, tip_map=tm,
+                       centre_shift_px=shift, tip_shift_px=tip_shift, strip=strip, response=sresp, binary=tbin, tip_map=tm,
                        columns=(float(col_map), float(col_run), float(col_thesis),
                                 float("nan") if col_step is None else col_step, float(col)),
                        first_column=float(c_first),

@@ -75,3 +75,38 @@ def test_too_few_points_gives_none():
     assert ransac.ransac_line(scatter, threshold_px=0.5, min_inliers=20, rng=0) is None
     with pytest.raises(ValueError):
         ransac.ransac_line(np.zeros((5, 3)))
+
+
+def _band(seed, angle_deg=20.0, length=300.0, width=8.0, n=1500):
+    """Points filling a straight band (a binarized shaft) ``width`` px wide."""
+    r = np.random.default_rng(seed)
+    a = np.radians(angle_deg)
+    u = np.array([np.cos(a), np.sin(a)])
+    nrm = np.array([-u[1], u[0]])
+    s = r.uniform(0.0, length, n)
+    t = r.uniform(-width / 2, width / 2, n)
+    return np.array([100.0, 100.0]) + s[:, None] * u + t[:, None] * nrm
+
+
+def test_the_wide_refit_fits_the_band_not_a_slice_of_it():
+    # an inlier distance of 2 px in an 8 px band: the inliers are a slice that can lie tilted
+    # inside it (the source's fit, up to 0.8 deg here); the band's own axis is at 20 deg
+    narrow, wide = [], []
+    for seed in range(12):
+        p = _band(seed)
+        f0 = ransac.ransac_line(p, threshold_px=2.0, rng=seed)
+        f1 = ransac.ransac_line(p, threshold_px=2.0, rng=seed, refit_threshold_px=4.0)
+        narrow.append(abs((f0.angle_deg - 20.0 + 90.0) % 180.0 - 90.0))
+        wide.append(abs((f1.angle_deg - 20.0 + 90.0) % 180.0 - 90.0))
+        # the inliers are still those within the inlier distance of the final line
+        d = np.abs(f1.distance(p))
+        assert np.array_equal(f1.inliers, d <= 2.0) and f1.n_inliers == int((d <= 2.0).sum())
+    assert max(wide) < 0.15 and np.mean(wide) < 0.5 * np.mean(narrow)
+
+
+def test_no_wider_refit_distance_is_the_sources_fit():
+    p = _band(0)
+    f0 = ransac.ransac_line(p, threshold_px=2.0, rng=0, min_inliers=10)
+    # no wider distance than the inlier distance: the source's fit, unchanged
+    f1 = ransac.ransac_line(p, threshold_px=2.0, rng=0, min_inliers=10, refit_threshold_px=2.0)
+    assert np.allclose(f0.point, f1.point) and np.allclose(f0.direction, f1.direction)

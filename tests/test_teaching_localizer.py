@@ -246,11 +246,13 @@ def test_tip_geometry_maps_tip_column():
     X, Y = tl.tip_geometry(r)
     assert X.shape == Y.shape == tip.tip_map.prob.shape
     # the localizer's tip and entry are tip-map columns on the centre row, moved across by
-    # centre_shift_px: tip_point gives them back, and the grid's columns run along entry -> tip
-    assert np.allclose(tl.tip_point(r, tip.columns[2]), r.tip, atol=1e-6)
+    # tip_shift_px and centre_shift_px: tip_point gives them back, and the grid's columns run
+    # along entry -> tip
+    assert np.allclose(tl.tip_point(r, tip.columns[4], tip.tip_shift_px), r.tip, atol=1e-6)
     assert np.allclose(tl.tip_point(r, tip.first_column), r.entry, atol=1e-6)
     half = (X.shape[0] - 1) // 2
-    u = (r.tip - r.entry) / np.hypot(*(r.tip - r.entry))
+    u = (tl.tip_point(r, 50.0) - tl.tip_point(r, 0.0)) / 50
+    assert np.allclose(u, (r.tip - r.entry) / np.hypot(*(r.tip - r.entry)), atol=0.01)
     d = np.array([X[half, 50] - X[half, 0], Y[half, 50] - Y[half, 0]]) / 50
     assert np.allclose(d, u, atol=1e-6)
     # the tip map's grid is the strip the binary ROI was taken from

@@ -661,15 +661,18 @@ def tip_geometry(res):
     return p[..., 0], p[..., 1]
 
 
-def tip_point(res, col: float) -> np.ndarray:
+def tip_point(res, col: float, across_px: float | None = None) -> np.ndarray:
     """Image ``[x, y]`` px of a tip-map column (fractional), on the centred axis.
 
-    The localizer places its tip at ``tip.columns[2]`` this way: along the ROI
-    strip's centre row, moved across by ``centre_shift_px`` onto the shaft.
+    The localizer places its entry at ``tip.first_column`` this way: along the
+    ROI strip's centre row, moved across by ``centre_shift_px`` onto the shaft
+    (``across_px=None``); its tip at ``tip.columns[4]`` moved across by
+    ``tip_shift_px``, the centring on the shaft just before the tip.
     """
     tip = _tip_stage(res)
     st = tip.strip
-    return st.to_image(st.half + tip.centre_shift_px, float(col) + st.pad)
+    across = tip.centre_shift_px if across_px is None else float(across_px)
+    return st.to_image(st.half + across, float(col) + st.pad)
 
 
 def tip_binary_at(res, kind: str | None = None) -> np.ndarray:
@@ -759,11 +762,12 @@ def tip_steps_figure(name: str = "agar_L50_01.png"):
 def tip_error_table(names=None):
     """Tip error of eq. (33) alone vs the localizer's refined tip, on the sample needles.
 
-    For each image: the eq. (33) argmax column of the tip map, the end of its
-    white run (``snap_to_run_end``) and the final column (half-level crossing,
-    ``refine_tip``) -- ``intermediates.tip.columns`` --, each placed on the
-    centred axis as :func:`needleloc.locate.locate` does (:func:`tip_point`),
-    and their distances to the true tip (mm). Images without a tip stage are left out.
+    For each image: the eq. (33) argmax column of the tip map and the end of
+    its white run (``snap_to_run_end``) -- ``intermediates.tip.columns`` --,
+    each placed on the centred axis (:func:`tip_point`), and the localizer's
+    own tip (after the half-level crossing and the median of three estimates,
+    ``refine_tip``), and their distances to the true tip (mm). Images without
+    a tip stage are left out.
 
     Returns
     -------
@@ -787,7 +791,8 @@ def tip_error_table(names=None):
             return float(np.hypot(*(tip_point(res, col) - t.tip))) * PIXEL_MM
 
         rows.append(dict(image=nm, found=bool(res.found), eq33_mm=round(err(cols[0]), 2),
-                         run_end_mm=round(err(cols[1]), 2), final_mm=round(err(cols[2]), 2)))
+                         run_end_mm=round(err(cols[1]), 2),
+                         final_mm=round(float(np.hypot(*(res.tip - t.tip))) * PIXEL_MM, 2)))
     return pd.DataFrame(rows, columns=["image", "found", "eq33_mm", "run_end_mm", "final_mm"])
 
 
