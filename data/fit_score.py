@@ -96,7 +96,7 @@ CLIP_QUANTILES_BY_FEATURE = {"layering": (0.5, 0.95)}
 KNOT_QUANTILES = (0.25, 0.5, 0.75)
 #: real frames without a needle (the hybrid backgrounds) count this many times: they are
 #: the hard negatives the synthetic scenes lack
-REAL_NEGATIVE_WEIGHT = 3.0
+REAL_NEGATIVE_WEIGHT = 5.0
 #: weight of every frame of a set (others 1): the synthetic scenes are many and simple, and
 #: must not outweigh the frames that look like real scanners'
 SET_WEIGHT = {"synth": 0.5}
