@@ -20,9 +20,10 @@ frame's full resolution:
 4. RANSAC (section 4.3.2) on the white pixels within ``band`` of the
    candidate's line, hypotheses within ``angle_tol_deg`` of its angle, and a
    total-least-squares refit of the inliers, then of the white pixels within
-   ``RansacSettings.refit_width`` inlier distances (a departure: the inlier
-   distance lambda / 4 is narrower than the binarized shaft, and a slice of
-   it can lie tilted inside it);
+   ``RansacSettings.refit_width`` inlier distances, and at least a quarter of
+   the kernel's own wavelength (a departure: the inlier distance lambda / 4 is
+   narrower than the binarized shaft -- with a wider kernel for a thick echo
+   several times narrower -- and a slice of it can lie tilted inside it);
 5. the visible shaft: the longest run of inliers along the axis without a gap
    above ``max_gap`` px -- its first inlier is the proximal end of the visible
    shaft, its last one where the tip stage starts looking.
@@ -297,7 +298,8 @@ def fit_axis(frame: Frame, candidate: LineCandidate, gab: GaborStage | None = No
         pts = strip.to_image(pts_s[:, 1], pts_s[:, 0])
         f = _ransac.ransac_line(pts, threshold_px=r_thr, max_trials=rs.trials, min_inliers=rs.min_inliers,
                                 rng=rng, angle_prior_deg=candidate.angle_deg, angle_tol_deg=rs.angle_tol_deg,
-                                refit_threshold_px=rs.refit_width * r_thr)
+                                refit_threshold_px=None if rs.refit_width <= 1.0 else
+                                max(rs.refit_width * r_thr, lambd / 4.0))
         if f is None or angle_diff_deg(f.angle_deg, candidate.angle_deg) > rs.angle_tol_deg:
             continue
         s_in = (pts[f.inliers] - f.point) @ f.direction

@@ -123,7 +123,9 @@ class RansacSettings:
         with it.
     refit_width : float
         The fitted line is refitted (total least squares, three times) on the
-        white pixels within this many inlier distances of it, and the inliers
+        white pixels within this many inlier distances of it (and at least a
+        quarter of the Gabor kernel's wavelength: a kernel widened for a thick
+        echo makes a band wider than the frame's inlier distance), and the inliers
         are then those within one (:func:`needleloc.ransac.ransac_line`'s
         ``refit_threshold_px``): the inlier distance lambda / 4 is narrower
         than the binarized shaft, whose inliers then form a slice that can
