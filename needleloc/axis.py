@@ -33,9 +33,11 @@ candidate's own line is the axis (``AxisFit.from_candidate``).
 
 The candidate's angle comes from the reduced ridge bank and can be a degree
 or two off; a Gabor kernel turned that far from the shaft skews the response
-band, and the fit with it. :func:`refine_axis` runs steps 1-5 again with
-the kernel at the fitted angle (``RansacSettings.refine_passes`` times; a
-departure from the source, which filters once at its searched angle).
+band. :func:`refine_axis` can run steps 1-5 again with the kernel at the
+fitted angle (``RansacSettings.refine_passes`` times; 0 by default): with
+the refit on the whole band (step 4) the skew no longer moves the fit -- on
+the development sets the second pass changed the RMS angle by -0.04 to
++0.04 deg and cost a fifth of the frame's time.
 """
 
 from __future__ import annotations

@@ -119,8 +119,10 @@ class RansacSettings:
     refine_passes : int
         Gabor filter and RANSAC run again this many times with the kernel
         turned to the fitted angle (:func:`needleloc.axis.refine_axis`): a
-        kernel a degree off the shaft skews its response band, and the fit
-        with it.
+        kernel a degree off the shaft skews its response band. 0 by default:
+        with the wide refit (``refit_width``) the skew no longer moves the
+        fit (the pass changed the development sets' RMS angle by at most
+        0.04 deg).
     refit_width : float
         The fitted line is refitted (total least squares, three times) on the
         white pixels within this many inlier distances of it (and at least a
@@ -138,7 +140,7 @@ class RansacSettings:
     angle_tol_deg: float = 4.0
     band_px: float | None = None
     max_gap_px: float | None = None
-    refine_passes: int = 1
+    refine_passes: int = 0
     refit_width: float = 2.0
 
     def __post_init__(self):

@@ -184,11 +184,12 @@ def test_only_a_line_along_the_probe_face_that_crosses_the_region_is_a_layer():
 def test_the_turned_kernel_refines_the_angle(name, angle):
     # PyMUST samples whose shaft the coarser bank scale found: with the source's RANSAC fit
     # (refit_width 1) the wide kernel at the candidate's angle gives a first fit 0.3-0.8 deg
-    # off; turned to that fit, the second pass comes within 0.3 deg (measured 0.28 -> 0.05 and
-    # 0.79 -> 0.27). The default refit on the whole binarized band makes the first fit better
-    # already (0.11 and 0.51 deg) and the second keeps it (0.12 and 0.48)
+    # off; turned to that fit, the second pass (refine_passes 1) comes within 0.3 deg
+    # (measured 0.28 -> 0.05 and 0.79 -> 0.27). The default refit on the whole binarized band
+    # makes the first fit better already (0.11 and 0.51 deg), and the default does no second
+    # pass
     img = read_image(DATA / "samples" / name)
-    source_fit = replace(DEFAULT_SETTINGS, ransac=RansacSettings(refit_width=1.0))
+    source_fit = replace(DEFAULT_SETTINGS, ransac=RansacSettings(refit_width=1.0, refine_passes=1))
     for settings in (source_fit, DEFAULT_SETTINGS):
         r = locate(img, PIXEL_MM, return_intermediates=True, settings=settings)
         fr, c = r.intermediates.frame, r.intermediates.hypotheses.best
@@ -200,7 +201,7 @@ def test_the_turned_kernel_refines_the_angle(name, angle):
         if settings is source_fit:
             assert _err(once.angle_deg, angle) < 0.3 and _err(once.angle_deg, angle) < 0.5 * _err(first.angle_deg, angle)
         else:
-            assert _err(once.angle_deg, angle) < 0.5 and _err(first.angle_deg, angle) < 0.6
+            assert once is first and _err(first.angle_deg, angle) < 0.6
     none = refine_axis(fr, first, c, width_factor=wf,
                        settings=replace(DEFAULT_SETTINGS, ransac=RansacSettings(refine_passes=0)))
     assert none is first
