@@ -28,7 +28,8 @@ Method, on a reduced copy of the frame at each of the bank's scales
    ``sigma |grad| >= sigma^2 |l1|``, the odd response dominates the even one),
    on a blob (``l2`` as negative as ``l1``) and on flat speckle. R is
    expressed in units of the speckle's own curvature spread (1.4826 MAD of
-   ``sigma^2 l1`` over the region), so one threshold serves every gain.
+   ``sigma^2 l1`` over the region, at least ``NOISE_FLOOR``: a frame without
+   speckle has none), so one threshold serves every gain.
 2. **Voting.** Every pixel with ``R >= vote_level`` votes, with weight R,
    for the line through it along its own ridge direction, in a Hough
    accumulator of angle (1 deg) and offset (1 px), spread over
@@ -255,6 +256,10 @@ def angle_in_range(a, lo: float, hi: float):
     return (a >= lo) | (a <= hi)
 
 
+#: smallest speckle unit of :func:`ridge_maps` (grey levels per px^2 x sigma^2)
+NOISE_FLOOR = 0.5
+
+
 def _gauss_kernels(sigma: float):
     r = max(int(math.ceil(3.5 * sigma)), 1)
     t = np.arange(-r, r + 1, dtype=np.float64)
@@ -326,6 +331,10 @@ def ridge_maps(image, valid, sigma: float, factor=(1.0, 1.0), *, k_edge: float =
         noise = 0.0
     if not noise > 0:
         noise = 1.0
+    # a frame without speckle (water, a black screen around a few echoes) would make its 8-bit
+    # rounding the unit, and every grey level of a shaft's halo a strong ridge: the unit is at
+    # least NOISE_FLOOR (frames with speckle: 0.6-5 on every set of data/)
+    noise = max(noise, NOISE_FLOOR)
     inv = np.float32(1.0 / noise)
     even = cv2.max(-l1, 0.0)
     even *= s2 * inv

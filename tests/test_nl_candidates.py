@@ -218,3 +218,40 @@ def test_line_probability_pools_the_pieces_of_the_best_line():
 def test_line_tolerance_follows_the_frame_size():
     assert line_tolerance_px((480, 640)) == 16.0      # 2 % of the 800 px diagonal
     assert line_tolerance_px((100, 100)) == 12.0      # never below 12 px
+
+
+def test_a_frame_without_speckle_has_the_noise_floor_as_its_unit():
+    # nearly black (a few grey levels on a third of the pixels, some wire echoes): the
+    # curvature spread is a fraction of a grey level, and without the floor every halo pixel of
+    # an echo would be a strong ridge
+    import needleloc.candidates as C
+
+    rng = np.random.default_rng(0)
+    img = np.zeros((240, 320), np.float32)
+    m = rng.random(img.shape) < 0.3
+    img[m] = rng.integers(1, 4, int(m.sum()))
+    valid = np.ones(img.shape, bool)
+    rm = C.ridge_maps(img, valid, 1.5)
+    assert rm.noise == C.NOISE_FLOOR == 0.5
+    # a frame with speckle keeps its own unit
+    sp = synth.no_needle_image((240, 320), rng=1).image.astype(np.float32)
+    assert C.ridge_maps(sp, valid, 1.5).noise > C.NOISE_FLOOR
+
+
+HYBRID = Path(__file__).resolve().parents[1] / "data" / "hybrid" / "dev"
+
+
+@pytest.mark.skipif(not (HYBRID / "truth.json").exists(), reason="data/hybrid not made (make hybrid)")
+def test_a_shaft_on_a_black_screen_ends_where_it_ends():
+    # a PLUS test frame, black but for a few wire echoes, with a synthetic needle of known truth:
+    # with the 8-bit rounding as the unit, the needle's segment ran 350 px on into the black,
+    # its median grey level was the background's and it was no ridge
+    from needleloc import locate, read_image
+    from needleloc.evaluate import load_truth
+
+    t = next(x for x in load_truth(HYBRID / "truth.json")
+             if x.image.endswith("RandomStepperMotionData2_f200_n1.png"))
+    r = locate(read_image(t.path), return_intermediates=True)
+    assert r.found and angle_diff_deg(r.angle_deg, t.angle_deg) <= 2.0
+    true_len = float(np.hypot(*(np.asarray(t.tip) - np.asarray(t.entry))))
+    assert r.intermediates.hypotheses.best.length_px <= 1.3 * true_len
