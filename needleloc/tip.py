@@ -190,7 +190,7 @@ def half_level_tip(resp, half, lambd, col, c_first, c_last):
     negative lobe lambda/2 away, smoothed by a lambda/4 box. Its shaft level
     is the median over the RANSAC run ``[c_first, c_last]``, the background
     level the median of the rows 2-5 lambda away (every lambda / 4). The profile is binarized at
-    the half level, gaps of up to 1.5 lambda are bridged (a beaded shaft dips
+    the half level, gaps of up to 2.5 lambda are bridged (a beaded shaft dips
     between its glints), and eqs. (27)-(31) are applied to that 1-D run; the
     tip is the argmax, interpolated linearly to the crossing. Without a usable level
     the candidate ``col`` is kept.
@@ -217,9 +217,10 @@ def half_level_tip(resp, half, lambd, col, c_first, c_last):
     above = prof[a:] >= level
     if not above.any():
         return col
-    # a beaded shaft dips below the level between its glints: gaps up to 1.5 lambda are
-    # bridged before eqs. (27)-(31) look for the end of the run
-    gap = max(int(round(1.5 * lambd)), 1)
+    # a beaded shaft dips below the level between its glints: gaps up to 2.5 lambda are
+    # bridged before eqs. (27)-(31) look for the end of the run (1.5 lambda left a convex
+    # probe's shaft, imaged as a row of wide glints, ending at its first long dip)
+    gap = max(int(round(2.5 * lambd)), 1)
     idx = np.flatnonzero(above)
     dif = np.diff(idx)
     for i0, dgap in zip(idx[:-1], dif):

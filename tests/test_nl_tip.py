@@ -91,3 +91,16 @@ def test_line_end_sigma_is_the_scale_of_the_candidate_that_ends_the_line():
     assert hyp.line_end_sigma_px > 1.0
     empty = Hypotheses(bank=hyp.bank, candidates=(), evidence=(), probabilities=np.zeros(0))
     assert empty.line_end is None and empty.line_end_sigma_px == 0.0
+
+
+def test_the_half_level_run_bridges_the_dips_of_a_beaded_shaft():
+    from needleloc.tip import half_level_tip
+
+    lambd, half, L = 20.0, 60, 300
+    resp = np.zeros((2 * half + 1, L))
+    # glints 30 px long, 2 lambda apart (the RANSAC run covers the first); the shaft's last
+    # glint ends at column 240. Bridging 1.5 lambda only, the tip was the first glint's end
+    for c0 in (0, 70, 140, 210):
+        resp[half - 2:half + 3, c0:c0 + 30] = 1.0
+    col = half_level_tip(resp, half, lambd, col=10.0, c_first=0.0, c_last=30.0)
+    assert 235.0 <= col <= 242.0
