@@ -226,7 +226,7 @@ def half_level_tip(resp, half, lambd, col, c_first, c_last):
     for i0, dgap in zip(idx[:-1], dif):
         if 1 < dgap <= gap + 1:
             above[i0 + 1:i0 + dgap] = True
-    pnp = _tipmap.tip_terms(above)["P_N_given_plus"]
+    pnp = _tipmap.p_needle_given_plus(above[None, :])[0]
     j = a + int(np.argmax(np.where(above, pnp, -np.inf)))
     if j >= L - 1:
         return float(j)

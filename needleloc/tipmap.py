@@ -30,7 +30,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["tip_terms", "tip_probability", "TipMap"]
+__all__ = ["tip_terms", "p_needle_given_plus", "tip_probability", "TipMap"]
 
 
 def tip_terms(binary) -> dict:
@@ -73,6 +73,26 @@ def tip_terms(binary) -> dict:
     if one_d:
         out = {k: v[0] for k, v in out.items()}
     return out
+
+
+def p_needle_given_plus(b):
+    """P(N|+) (eq. 31) of a 2-D bool array along its last axis: :func:`tip_terms`'s
+    ``P_N_given_plus`` with the same arithmetic, without the other terms."""
+    length = b.shape[1]
+    wb = np.cumsum(b, axis=1, dtype=np.float64)
+    nb = np.arange(1, length + 1, dtype=np.float64)[None, :]
+    wa = wb[:, -1:] - wb
+    na = length - nb
+    nsafe = np.where(na > 0, na, 1)
+    p1 = wb / nb
+    p2 = (nb - wb) / nb
+    p3 = wa / nsafe
+    p4 = (na - wa) / nsafe
+    p3[:, -1] = 0.0
+    p4[:, -1] = 0.0
+    a = (p1 + p3) * p1
+    c = p2 + p4
+    return (a + c * p4) * p1 / (a + c * p2)
 
 
 @dataclass(frozen=True)
@@ -118,8 +138,9 @@ def tip_probability(binary_roi_along_axis, gabor_abs=None, *, white_only: bool =
     b = np.asarray(binary_roi_along_axis)
     if b.ndim == 1:
         b = b[None, :]
-    terms = tip_terms(b)
-    pnp = terms["P_N_given_plus"]
+    if b.shape[1] == 0:
+        raise ValueError("binary must be a 1-D or 2-D array with at least one column")
+    pnp = p_needle_given_plus(b > 0)
     g = np.ones_like(pnp) if gabor_abs is None else np.abs(np.asarray(gabor_abs, dtype=np.float64))
     if g.shape != pnp.shape:
         g = g.reshape(pnp.shape)

@@ -65,3 +65,12 @@ def test_gabor_weight_and_white_only():
     # black pixels are never chosen with white_only
     m2 = tipmap.tip_probability(row, white_only=True)
     assert m2.prob[~row[None, :]].max() == 0
+
+
+def test_p_needle_given_plus_is_tip_terms_eq31_exactly():
+    from needleloc.tipmap import p_needle_given_plus, tip_terms
+
+    rng = np.random.default_rng(3)
+    for shape in [(5, 40), (21, 300), (1, 7), (3, 1)]:
+        b = rng.random(shape) < 0.4
+        assert np.array_equal(p_needle_given_plus(b), tip_terms(b)["P_N_given_plus"])
