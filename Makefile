@@ -53,8 +53,10 @@ test: $(STAMP) $(HYBRID)
 
 ## Browser check: a widget notebook in JupyterLab in headless Chromium, a slider moved
 ## (needs Debian's chromium + chromium-driver; .ci/run installs them when missing).
+## The checked notebook is copied to a temporary folder: PYTHONPATH lets its kernel import
+## the helper package that lives beside the notebooks (notebooks/coursework).
 test-browser: $(STAMP)
-	$(BIN)/python tests/browser_check.py --out $(OUT)/browser
+	PYTHONPATH=$(CURDIR)/notebooks $(BIN)/python tests/browser_check.py --out $(OUT)/browser
 
 ## JupyterLab on the teaching notebooks.
 lab: $(STAMP)

@@ -251,10 +251,11 @@ def run_notebooks(out_dir: Path, nb_dir: Path = NOTEBOOKS, *, pattern: str = "[0
     """Execute every notebook ``nb_dir/pattern`` and render it to ``out_dir/<name>.html``.
 
     Each notebook is read into memory and executed with nbclient from a
-    temporary folder holding a copy of it (the working directory of its
-    kernel), so the repository's files are never written and stay without
-    outputs. A notebook that raises is still rendered (with the error in its
-    cell) and reported; the others go on.
+    temporary folder holding a copy of it and of the helper package beside
+    it, ``coursework/`` (the working directory of its kernel), so the
+    repository's files are never written and stay without outputs. A
+    notebook that raises is still rendered (with the error in its cell) and
+    reported; the others go on.
 
     Returns
     -------
@@ -278,6 +279,10 @@ def run_notebooks(out_dir: Path, nb_dir: Path = NOTEBOOKS, *, pattern: str = "[0
             with tempfile.TemporaryDirectory(prefix="nb_") as tmp:
                 copy = Path(tmp) / src.name
                 shutil.copyfile(src, copy)
+                helpers = Path(nb_dir) / "coursework"   # the notebooks' helper package, a sibling import
+                if helpers.is_dir():
+                    shutil.copytree(helpers, Path(tmp) / helpers.name,
+                                    ignore=shutil.ignore_patterns("__pycache__"))
                 nb = nbformat.read(copy, as_version=4)
                 client = NotebookClient(nb, timeout=timeout, kernel_name=kernel_name,
                                         resources={"metadata": {"path": tmp}})

@@ -1276,7 +1276,7 @@ def benchmark(frames, *, stages=None, pixel_mm: float | None = None, bins=2, rep
               progress: Callable | None = None) -> BenchResult:
     """Sequential against pipelined processing of ``frames``: the one benchmark of the toolkit.
 
-    ``needleloc bench``, notebook 06 (:func:`needleloc.teaching.realtime.time_runs`)
+    ``needleloc bench``, notebook 06 (``coursework.realtime.time_runs`` beside the notebooks)
     and the main job (through ``needleloc bench``) call it. Per repeat,
     interleaved (the machine may be shared): one sequential pass with OpenCV
     limited to one thread (its per-stage times give the packing: the bins are

@@ -233,7 +233,7 @@ def test_fixture_notebook(bc):
     nb = nbformat.read(FIXTURE, as_version=4)
     nbformat.validate(nb)
     code = "\n".join(c.source for c in nb.cells if c.cell_type == "code")
-    assert "phantomkit.teaching import Explorer" in code and "IntSlider" in code
+    assert "coursework import Explorer" in code and "IntSlider" in code
     assert "%matplotlib inline" in code
     assert nb.metadata["kernelspec"]["name"] == "python3"
     for c in nb.cells:

@@ -1,4 +1,4 @@
-"""phantomkit.teaching: the exercise Check, check_number, signature and the widget Explorer."""
+"""coursework (beside the notebooks): the exercise Check, check_number, signature and the widget Explorer."""
 
 import math
 
@@ -12,7 +12,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from phantomkit.teaching import Check, Explorer, check_number, display_bundle, not_answered, signature
+from coursework import Check, Explorer, check_number, display_bundle, not_answered, signature
 
 
 def test_check_prints_and_is_truthy():
@@ -110,7 +110,7 @@ def test_explorer_output_holds_the_rendered_png():
 
 
 def test_as_number_near_first_mistake():
-    from phantomkit.teaching import as_number, first_mistake, near
+    from coursework import as_number, first_mistake, near
 
     assert as_number("2.5") == 2.5 and as_number(np.int64(3)) == 3.0
     assert as_number("x") is None and as_number(None) is None and as_number(math.inf) is None
@@ -122,7 +122,7 @@ def test_as_number_near_first_mistake():
 
 
 def test_check_choice():
-    from phantomkit.teaching import check_choice
+    from coursework import check_choice
 
     why = {"a": "a is about speed", "c": "c is about memory"}
     assert check_choice("b", "b", why, "b: the GIL").message == "b: the GIL"

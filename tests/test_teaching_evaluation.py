@@ -1,4 +1,4 @@
-"""needleloc.teaching.evaluation (notebook 7): callbacks, figures, explorer and checkers, without a kernel."""
+"""coursework.evaluation (notebook 7): callbacks, figures, explorer and checkers, without a kernel."""
 
 import math
 
@@ -8,7 +8,7 @@ import pytest
 
 matplotlib.use("Agg")
 
-from needleloc.teaching import evaluation as ev  # noqa: E402
+from coursework import evaluation as ev  # noqa: E402
 
 
 # ----------------------------------------------------------------------------- the source's figures

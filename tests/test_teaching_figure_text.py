@@ -9,10 +9,10 @@ from matplotlib import font_manager
 
 ROOT = Path(__file__).resolve().parent.parent
 # the helper modules of notebooks 01-04 and 07 (realtime/tracking are changed on another branch)
-MODULES = ["needleloc/teaching/evaluation.py", "needleloc/teaching/gabor.py",
-           "needleloc/teaching/localization.py", "needleloc/teaching/walkthrough.py",
-           "phantomkit/teaching/__init__.py",
-           "phantomkit/teaching/acoustics.py", "phantomkit/teaching/phantoms.py"]
+MODULES = ["notebooks/coursework/evaluation.py", "notebooks/coursework/gabor.py",
+           "notebooks/coursework/localization.py", "notebooks/coursework/walkthrough.py",
+           "notebooks/coursework/checks.py",
+           "notebooks/coursework/acoustics.py", "notebooks/coursework/phantoms.py"]
 MIN_PT = 11.0
 
 
@@ -43,8 +43,8 @@ def test_every_title_call_is_at_least_11_pt(module):
 def test_rendered_figures_have_large_titles():
     import matplotlib.pyplot as plt
 
-    from needleloc.teaching import gabor as tg
-    from needleloc.teaching import localization as tl
+    from coursework import gabor as tg
+    from coursework import localization as tl
 
     for fig in (tg.kernel_figure(theta_deg=90.0), tl.roi_figure()):
         titles = [ax.title for ax in fig.axes if ax.get_title()]

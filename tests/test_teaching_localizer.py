@@ -16,8 +16,8 @@ import pytest
 
 from needleloc import threshold
 from needleloc.settings import DEFAULT_SETTINGS
-from needleloc.teaching import gabor as tg
-from needleloc.teaching import localization as tl
+from coursework import gabor as tg
+from coursework import localization as tl
 
 
 # --------------------------------------------------------------------------- notebook 3

@@ -9,9 +9,9 @@ import math
 import numpy as np
 import pytest
 
-from phantomkit.teaching import Check, Explorer
-from phantomkit.teaching import acoustics as ac
-from phantomkit.teaching import phantoms as ph
+from coursework import Check, Explorer
+from coursework import acoustics as ac
+from coursework import phantoms as ph
 
 
 def _marczak(t):

@@ -1,4 +1,4 @@
-"""Teaching modules of notebooks 5 and 6 (needleloc.teaching.tracking and .realtime).
+"""Teaching modules of notebooks 5 and 6 (coursework.tracking and .realtime).
 
 Render callbacks and figures are called without a kernel, every explorer is
 driven by setting a control's value, and every checker is given the right
@@ -17,8 +17,8 @@ import numpy as np
 import pytest
 
 from needleloc.pipeline import RunStats
-from needleloc.teaching import realtime as rt
-from needleloc.teaching import tracking as tr
+from coursework import realtime as rt
+from coursework import tracking as tr
 
 
 def _titles(fig):
@@ -380,7 +380,7 @@ def test_check_6_3_gil():
 
 
 def test_explorer_output_is_a_display_bundle():
-    from phantomkit.teaching import Explorer as BaseExplorer
+    from coursework import Explorer as BaseExplorer
 
     ex = rt.make_gantt_explorer(k=2)
     assert isinstance(ex, BaseExplorer) and ex.calls == 1
@@ -390,6 +390,6 @@ def test_explorer_output_is_a_display_bundle():
     assert base64.b64decode(out["data"]["image/png"])[:8] == b"\x89PNG\r\n\x1a\n"
     ex.set(k=3)
     assert ex.output.outputs[0]["data"]["image/png"] != out["data"]["image/png"]
-    from phantomkit.teaching import display_bundle
+    from coursework import display_bundle
 
     assert "text/html" in display_bundle(rt.table3_frame())["data"]

@@ -42,7 +42,7 @@ from phantomkit import ethanol, recipes, tables
 from phantomkit._validate import ValidityWarning
 from phantomkit import planner as _planner
 from phantomkit.planner import plan
-from phantomkit.teaching import Check, Explorer, as_number, check_number, first_mistake, near, not_answered
+from coursework import Check, Explorer, as_number, check_number, first_mistake, near, not_answered
 
 __all__ = [
     "Report", "tissue_table", "materials_table", "agar_gelatin_table", "recipe_table", "scaled_recipe",

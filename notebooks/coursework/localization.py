@@ -58,9 +58,9 @@ from needleloc.evidence import CandidateEvidence
 from needleloc.locate import locate
 from needleloc.overlay import draw_overlay
 from needleloc.settings import DEFAULT_SETTINGS, LocalizerSettings
-from needleloc.teaching.gabor import (PIXEL_MM, SAMPLES, TRUTH, _display, load_sample,
+from coursework.gabor import (PIXEL_MM, SAMPLES, TRUTH, _display, load_sample,
                                       new_figure, sample_names)
-from phantomkit.teaching import Check, Explorer, not_answered
+from coursework import Check, Explorer, not_answered
 
 __all__ = [
     "localize", "settings_for", "quadrant", "WholeFrame", "whole_frame", "band_medians",
@@ -776,7 +776,7 @@ def tip_error_table(names=None):
     """
     import pandas as pd
 
-    from needleloc.teaching.gabor import needle_samples
+    from coursework.gabor import needle_samples
 
     names = needle_samples() if names is None else list(names)
     rows = []

@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from phantomkit.teaching import Check, Explorer, check_choice, not_answered
+from coursework import DATA, Check, Explorer, check_choice, not_answered
 
 __all__ = [
     "DATA", "STAGE_TABLE3_ROWS", "SOURCE_BINS", "table3_frame", "sample_frames", "measure_stages",
@@ -39,8 +39,6 @@ __all__ = [
     "EX6_1_TIMES", "check_6_1", "check_6_2", "EX6_3_CHOICES", "check_6_3",
 ]
 
-#: The repository's data folder.
-DATA = Path(__file__).resolve().parents[2] / "data"
 
 #: What of Table 3 each stage of the toolkit's localizer covers (stage names:
 #: :data:`needleloc.locate.STAGE_NAMES`); "ours" marks what the source does not have.

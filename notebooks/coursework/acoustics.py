@@ -44,7 +44,7 @@ from matplotlib.figure import Figure
 
 from phantomkit import signals, tables, tank, water
 from phantomkit._validate import ValidityWarning
-from phantomkit.teaching import Check, Explorer, as_number, check_number, first_mistake, near, not_answered
+from coursework import Check, Explorer, as_number, check_number, first_mistake, near, not_answered
 
 __all__ = [
     "water_speed_table", "table1_impedance", "interface_table", "thesis_examples",

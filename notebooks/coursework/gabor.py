@@ -35,7 +35,7 @@ from needleloc import compare as _compare
 from needleloc import evaluate as _evaluate
 from needleloc import gabor as _gabor
 from needleloc.io import read_image
-from phantomkit.teaching import Check, Explorer, not_answered
+from coursework import DATA, Check, Explorer, not_answered
 
 __all__ = [
     "DATA", "SAMPLES", "TRUTH", "PIXEL_MM", "sample_names", "load_sample", "needle_samples",
@@ -45,8 +45,6 @@ __all__ = [
     "EX1_CASES", "EX1_IMAGES", "EX2_ANGLE_DEG", "EX3_RELATIONS",
 ]
 
-#: The repository's data folder (found from this file, so notebooks may run from any folder).
-DATA = Path(__file__).resolve().parents[2] / "data"
 #: The 33 PyMUST sample images.
 SAMPLES = DATA / "samples"
 #: Their ground truth (:func:`needleloc.evaluate.load_truth` format).

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from needleloc.teaching.gabor import new_figure
+from coursework.gabor import new_figure
 
 __all__ = ["show", "show_kernel", "show_candidates", "show_histogram", "show_fit", "show_roi",
            "show_tip_map", "show_result", "result_errors"]

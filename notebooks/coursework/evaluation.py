@@ -37,7 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
-from phantomkit.teaching import Check, Explorer, check_choice, check_number, not_answered
+from coursework import DATA, Check, Explorer, check_choice, check_number, not_answered
 
 __all__ = [
     "DATA", "TRUTH", "SEQUENCE", "PIXEL_MM", "SOURCE",
@@ -48,7 +48,6 @@ __all__ = [
     "check_07_1", "check_07_2", "check_07_3",
 ]
 
-DATA = Path(__file__).resolve().parents[2] / "data"
 TRUTH = DATA / "samples" / "truth.json"
 SEQUENCE = DATA / "sequence"
 #: Pixel spacing of the bundled images (mm per px).

@@ -38,7 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
-from phantomkit.teaching import Check, Explorer, check_choice, not_answered
+from coursework import DATA, Check, Explorer, check_choice, not_answered
 
 __all__ = [
     "Explorer", "DATA", "SEQUENCE_DIR", "sample_sequence", "fig_sequence_frames", "fig13_sequence_angle",
@@ -50,8 +50,6 @@ __all__ = [
     "EX5_1", "check_5_1", "EX5_2_CHOICES", "check_5_2", "EX5_3_COV", "check_5_3",
 ]
 
-#: The repository's data folder (sample images and the sample sequence).
-DATA = Path(__file__).resolve().parents[2] / "data"
 #: The 60-frame insertion sequence with its ground truth (``truth.json``).
 SEQUENCE_DIR = DATA / "sequence"
 
