@@ -11,7 +11,7 @@ ROOT = Path(__file__).resolve().parent.parent
 # the helper modules of notebooks 01-04 and 07 (realtime/tracking are changed on another branch)
 MODULES = ["notebooks/coursework/evaluation.py", "notebooks/coursework/gabor.py",
            "notebooks/coursework/localization.py", "notebooks/coursework/walkthrough.py",
-           "notebooks/coursework/checks.py",
+           "notebooks/coursework/checks.py", "notebooks/coursework/widgets.py",
            "notebooks/coursework/acoustics.py", "notebooks/coursework/phantoms.py"]
 MIN_PT = 11.0
 

@@ -10,7 +10,8 @@ module of *Kalman and Bayesian Filters in Python* sits beside its notebooks;
 the solution notebooks put ``notebooks/`` on ``sys.path`` first, and the
 tests do the same in ``tests/conftest.py``.
 
-``coursework.checks``        :class:`Check`, the shared checker helpers and the widget :class:`Explorer`
+``coursework.checks``        :class:`Check` and the shared checker helpers
+``coursework.widgets``       :class:`Explorer` (ipywidgets bound to a plain ``render``)
 ``coursework.acoustics``     notebook 1 (acoustics and the water tank)
 ``coursework.phantoms``      notebook 2 (recipes and the planner)
 ``coursework.gabor``         notebook 3 (the Gabor filter)
@@ -29,8 +30,9 @@ from __future__ import annotations
 import importlib.util
 from pathlib import Path
 
-from coursework.checks import (Check, Explorer, as_number, check_choice, check_number, display_bundle,
-                               first_mistake, near, not_answered, signature)
+from coursework.checks import (Check, as_number, check_choice, check_number, first_mistake, near,
+                               not_answered)
+from coursework.widgets import Explorer, display_bundle, signature
 
 #: The repository (found through the installed, editable ``needleloc``, so that a copy of
 #: this package elsewhere, e.g. the temporary folder of ``make demo``, finds the same data).
