@@ -14,6 +14,7 @@ locate    the whole localizer: ``locate(image) -> Localization``
 compare   Frangi vesselness, variance map, fixed thresholds (Fig. 8)
 overlay   drawing results over the image
 evaluate  accuracy against a ground-truth file
+reference the source thesis' reference figures (data/thesis_reference.json)
 cli       the ``needleloc`` command (locate, evaluate, bench)
 
 Coordinates: x = column, y = row (down), origin at the centre of the top-left

@@ -70,14 +70,11 @@ import numpy as np
 from needleloc._argtypes import int_at_least, positive_float
 
 from needleloc.io import ImageReadError, read_image
+from needleloc.reference import source_timings_ms
 
-# The source's timings (C++/OpenCV, Xeon E5-2620 2 GHz; reference figures in docs/errata.md), for the bench printout.
-SOURCE_TIMINGS_MS = {
-    "axis": (17.00, 2.03),
-    "tip": (12.95, 1.54),
-    "frame_sequential": (35.01, 3.04),
-    "frame_bin_packed": (13.28, 3.30),
-}
+# The source's timings (C++/OpenCV, Xeon E5-2620 2 GHz; needleloc/data/thesis_reference.json,
+# explained in docs/errata.md), for the bench printout.
+SOURCE_TIMINGS_MS = source_timings_ms()
 
 
 def _locate(image, **kw):
@@ -467,7 +464,9 @@ def _print_pipeline(out) -> None:
     print(f"  speedup (median of {len(out['speedup_per_repeat'])} repeats) {out['speedup']:.2f} vs sequential, {out['speedup_vs_threaded']:.2f} vs threaded "
           f"sequential (ideal {out['ideal_speedup']:.2f} from the bins); results identical: "
           f"{out['results_identical']}")
-    print("  source: 35.01 -> 13.28 ms with 4 bins (62 % cut; '56 %' is the 4T -> 1.75T schema, errata E11)")
+    (seq, _), (packed, _) = SOURCE_TIMINGS_MS["frame_sequential"], SOURCE_TIMINGS_MS["frame_bin_packed"]
+    print(f"  source: {seq:.2f} -> {packed:.2f} ms with 4 bins ({100 * (1 - packed / seq):.0f} % cut; "
+          "'56 %' is the 4T -> 1.75T schema, errata E11)")
 
 
 def _run_pipeline_bench(frames, args) -> dict:

@@ -27,8 +27,9 @@ Metrics (over the images that could be read):
   ``found=False`` / no-needle images.
 
 The source's figures (vs an optical tracker of 1 mm / 1 deg accuracy, on real
-images): RMS insertion angle 2.29 deg over 54 images, RMS tip 1.17 mm over
-38 images; :meth:`EvaluationReport.summary` prints them beside ours.
+images: RMS insertion angle and tip error, :data:`SOURCE_FIGURES`, read from
+``needleloc/data/thesis_reference.json``); :meth:`EvaluationReport.summary`
+prints them beside ours.
 
 Sequences (tracking)
 --------------------
@@ -64,6 +65,7 @@ from pathlib import Path
 import numpy as np
 
 from needleloc.io import ImageReadError, read_image
+from needleloc.reference import source_figures
 
 __all__ = [
     "TruthFileError",
@@ -87,13 +89,9 @@ __all__ = [
 #: detection on (mm), shaft in the image at the first detection (mm).
 SEQUENCE_TARGETS = {"rms_mm": 0.5, "max_mm": 1.5, "first_detection_shaft_mm": 5.0}
 
-#: The thesis' accuracy figures (real images vs an optical tracker).
-SOURCE_FIGURES = {
-    "angle_rms_deg": 2.29,
-    "angle_n_images": 54,
-    "tip_rms_mm": 1.17,
-    "tip_n_images": 38,
-}
+#: The thesis' accuracy figures (real images vs an optical tracker), from
+#: ``needleloc/data/thesis_reference.json``.
+SOURCE_FIGURES = {k: source_figures()[k] for k in ("angle_rms_deg", "angle_n_images", "tip_rms_mm", "tip_n_images")}
 
 
 class TruthFileError(ValueError):

@@ -25,7 +25,7 @@ Run ``python -m needleloc.mainjob --out out``. It writes, under the output folde
 - ``notebooks/NN_*.html``  every teaching notebook executed (in a temporary copy, so the
                   repository's files stay without outputs) and rendered to HTML;
 - ``summary.txt`` and ``summary.json``  the summary table printed at the end: accuracy
-                  next to the source's figures and timing next to its 35.01 / 13.28 ms.
+                  next to the source's figures and timing next to its sequential / bin-packed ms.
 
 Options: ``--out DIR``, ``--skip-notebooks``, ``--skip-bench``, ``--bench-repeat N``.
 A part that fails is reported (traceback on stderr) and the job goes on with the
@@ -50,15 +50,21 @@ from pathlib import Path
 
 import numpy as np
 
+from needleloc.reference import source_figures
+
 ROOT = Path(__file__).resolve().parents[1]
 NOTEBOOKS = ROOT / "notebooks"
 SEQUENCE = ROOT / "data" / "sequence"
 
-#: The source's figures the summary is set against (thesis chapter VI; reference figures in docs/errata.md).
+#: The source's figures the summary is set against (thesis chapter VI; read from
+#: needleloc/data/thesis_reference.json, explained in docs/errata.md).
+_REF = source_figures()   # needleloc/data/thesis_reference.json
 SOURCE = {
-    "angle_rms_deg": 2.29, "tip_rms_mm": 1.17, "detection": "1417/1417",
-    "tracking_rms_mm": "0.25-0.84 (simulation)",
-    "sequential_ms": 35.01, "pipelined_ms": 13.28, "speedup": 35.01 / 13.28,
+    "angle_rms_deg": _REF["angle_rms_deg"], "tip_rms_mm": _REF["tip_rms_mm"],
+    "detection": f"{_REF['detected']}/{_REF['n_images']}",
+    "tracking_rms_mm": f"{_REF['tracking_rms_mm_best']}-{_REF['tracking_rms_mm_worst']} (simulation)",
+    "sequential_ms": _REF["frame_sequential_ms"], "pipelined_ms": _REF["frame_bin_packed_ms"],
+    "speedup": _REF["frame_sequential_ms"] / _REF["frame_bin_packed_ms"],
 }
 
 #: The evaluation sets (never fitted or tuned on), in the order of the table, and their kind

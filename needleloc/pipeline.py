@@ -10,8 +10,9 @@ pipeline is full, while each frame still takes ``T`` from entry to result
 (latency).
 
 What the source's numbers mean (errata E11): four frames in
-``1.75 T`` instead of ``4 T`` is a 56 % cut; the measured
-35.01 -> 13.28 ms per frame is a 62 % cut. Both are best cases for 4 bins on
+``1.75 T`` instead of ``4 T`` is a 56 % cut; the measured sequential ->
+bin-packed times per frame (``needleloc/data/thesis_reference.json``) are a
+62 % cut. Both are best cases for 4 bins on
 a machine with at least 4 cores: the steady state of ``k`` perfect bins is
 ``T/k`` per frame (a 75 % cut for ``k = 4``), but never better than the
 slowest bin, and never more than ``min(k, cores)`` bins run at once. In
@@ -108,6 +109,8 @@ from typing import Callable, Iterable, Iterator, Sequence
 
 import numpy as np
 
+from needleloc.reference import table3_stages_ms
+
 __all__ = [
     "Stage",
     "FrameResult",
@@ -137,22 +140,10 @@ ON_ERROR = ("raise", "record")
 
 #: Table 3 of the source: stage name -> (mean ms, std ms), C++/OpenCV on a Xeon
 #: E5-2620 at 2 GHz, 640 x 480 frames; in processing order. The stages sum to
-#: 30.23 ms while the table's "overall" row is 35.01 +- 3.04 ms (the rest is
-#: not itemised in the source).
-TABLE3_STAGES_MS = {
-    "image read": (2.51, 0.41),
-    "gabor": (0.92, 0.18),
-    "median": (7.43, 1.22),
-    "otsu": (0.42, 0.09),
-    "tuning": (1.98, 0.39),
-    "morphology": (0.10, 0.02),
-    "ransac": (3.99, 0.55),
-    "gabor 2": (0.31, 0.05),
-    "median 2": (7.25, 1.13),
-    "otsu 2": (0.31, 0.06),
-    "tuning 2": (1.70, 0.21),
-    "tip": (3.31, 0.34),
-}
+#: 30.23 ms while the table's "overall" row (the sequential frame time of
+#: :func:`needleloc.reference.source_timings_ms`) is larger: the rest is not
+#: itemised in the source. Read from ``needleloc/data/thesis_reference.json``.
+TABLE3_STAGES_MS = table3_stages_ms()
 
 
 # --------------------------------------------------------------------------- stages

@@ -9,6 +9,7 @@ import pytest
 from nbformat.v4 import new_code_cell, new_markdown_cell, new_notebook
 
 from needleloc import mainjob
+from needleloc.reference import source_figures
 
 ROOT = Path(__file__).resolve().parents[1]
 SEQ = ROOT / "data" / "sequence"
@@ -92,7 +93,10 @@ def test_summary_has_the_source_figures(job):
     out, res = job
     text = (out / "summary.txt").read_text()
     m = res["report"].metrics()
-    for s in ("2.29", "1.17", "35.01", "13.28", "2.64", "1417/1417", f"{m['n_detected']}/28", "5/5"):
+    ref = source_figures()
+    for s in (f"{ref['angle_rms_deg']:.2f}", f"{ref['tip_rms_mm']:.2f}", f"{ref['frame_sequential_ms']:.2f}",
+              f"{ref['frame_bin_packed_ms']:.2f}", "2.64", f"{ref['detected']}/{ref['n_images']}",
+              f"{m['n_detected']}/28", "5/5"):
         assert s in text, s
     assert "RMS angle error (deg)" in text and "ms per frame, pipelined" in text
     rows = {r["metric"]: r for r in json.loads((out / "summary.json").read_text())["rows"]}

@@ -18,6 +18,7 @@ import pytest
 from needleloc import cli
 from needleloc.locate import Localization
 from needleloc.synth import needle_image
+from needleloc.reference import source_timings_ms
 
 
 def fake_locate(image, pixel_mm=None, entry=None, **kw):
@@ -286,7 +287,8 @@ def _check_bench_schema(d, frames, repeat):
         assert set(st) == STAT_KEYS and isinstance(st["mean_ms"], float)
         assert st["min_ms"] <= st["median_ms"] and st["min_ms"] <= st["mean_ms"]
     assert d["total"]["n"] == frames * repeat
-    assert d["source_timings_ms"]["frame_sequential"] == {"mean_ms": 35.01, "std_ms": 3.04}
+    seq_mean, seq_std = source_timings_ms()["frame_sequential"]
+    assert d["source_timings_ms"]["frame_sequential"] == {"mean_ms": seq_mean, "std_ms": seq_std}
     # the reference budget, measured on the same frames: one Gabor convolution + one median
     b = d["budget"]
     assert set(b) == {"gabor_filter", "median_blur", "total", "ratio", "ratio_median"}
@@ -317,7 +319,8 @@ def test_bench_synthetic_when_no_samples(stand_in, monkeypatch, capsys):
     _check_bench_schema(d, 8, 1)
     assert d["source"].startswith("synthetic") and d["image_shape"] == [480, 640]
     code, out, _ = run(["bench", "--repeat", "1"], capsys)
-    assert code == 0 and "total per frame" in out and "gabor" in out and "35.01" in out
+    assert code == 0 and "total per frame" in out and "gabor" in out \
+        and f"{source_timings_ms()['frame_sequential'][0]:.2f}" in out
     assert "reference budget" in out and "total / budget = " in out and "cv2.getNumThreads() = " in out
 
 

@@ -52,7 +52,7 @@ def test_pack_bins_matches_brute_force(cents, k):
 def test_pack_bins_table3_four_bins():
     names = list(TABLE3_STAGES_MS)
     t = [m for m, _ in TABLE3_STAGES_MS.values()]
-    assert sum(t) == pytest.approx(30.23)        # the itemised stages (the table's total says 35.01)
+    assert sum(t) == pytest.approx(30.23)        # the itemised stages (the table's overall row is larger)
     bins = pack_bins(t, 4)
     # By hand: "image read + gabor + median" = 2.51 + 0.92 + 7.43 = 10.86 ms. No 4-bin packing does
     # better: with the first median in bin 1 that bin is >= 10.86; starting bin 2 instead, bins 2-4

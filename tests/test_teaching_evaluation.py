@@ -9,17 +9,13 @@ import pytest
 matplotlib.use("Agg")
 
 from coursework import evaluation as ev  # noqa: E402
+from needleloc.reference import source_figures  # noqa: E402
 
 
 # ----------------------------------------------------------------------------- the source's figures
-def test_source_figures_are_the_thesis_numbers():
-    # typed from the thesis, chapter VI / reference figures in docs/errata.md
-    s = ev.SOURCE
-    assert (s["angle_rms_deg"], s["angle_n_images"]) == (2.29, 54)
-    assert (s["tip_rms_mm"], s["tip_n_images"]) == (1.17, 38)
-    assert (s["frame_sequential_ms"], s["frame_bin_packed_ms"]) == (35.01, 13.28)
-    assert (s["tracking_rms_mm_best"], s["tracking_rms_mm_worst"]) == (0.25, 0.84)
-    assert s["detected"] == s["n_images"] == 1417
+def test_source_figures_come_from_the_data_file():
+    # the thesis' numbers themselves are pinned in tests/test_thesis_reference.py
+    assert ev.SOURCE == source_figures()
 
 
 # ----------------------------------------------------------------------------- accuracy
@@ -44,10 +40,12 @@ def test_comparison_table_rows_and_source_column():
     assert list(df.columns) == ["metric", "this toolkit", "source", "note"]
     src = dict(zip(df["metric"], df["source"]))
     ours = dict(zip(df["metric"], df["this toolkit"]))
-    assert src["RMS angle error (deg)"] == "2.29" and src["RMS tip error (mm)"] == "1.17"
-    assert src["locate, ms per frame (sequential)"] == "35.01"
-    assert src["pipelined, ms per frame"] == "13.28"
-    assert src["speed-up"] == f"{35.01 / 13.28:.2f}" == "2.64"
+    s = source_figures()
+    assert src["RMS angle error (deg)"] == f"{s['angle_rms_deg']:.2f}"
+    assert src["RMS tip error (mm)"] == f"{s['tip_rms_mm']:.2f}"
+    assert src["locate, ms per frame (sequential)"] == f"{s['frame_sequential_ms']:.2f}"
+    assert src["pipelined, ms per frame"] == f"{s['frame_bin_packed_ms']:.2f}"
+    assert src["speed-up"] == f"{s['frame_sequential_ms'] / s['frame_bin_packed_ms']:.2f}" == "2.64"
     m = run.report.metrics()
     assert ours["detection (needle images)"] == f"{m['n_detected']}/{m['n_needle']}"
     assert ours["no-needle images rejected"] == "5/5"
@@ -230,7 +228,7 @@ def test_check_07_1():
 
 
 def test_check_07_2():
-    # (35.01 - 13.28) / 35.01 = 62.07 % (by hand; errata E11)
+    # (sequential - bin-packed) / sequential = 62.07 % (by hand from the data file; errata E11)
     assert ev.check_07_2(62.07).ok and ev.check_07_2(62).ok
     c = ev.check_07_2(56)
     assert not c.ok and "1.75T" in c.message

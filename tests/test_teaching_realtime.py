@@ -19,6 +19,7 @@ import pytest
 from needleloc.pipeline import RunStats
 from coursework import realtime as rt
 from coursework import tracking as tr
+from needleloc.reference import source_figures
 
 
 def _titles(fig):
@@ -341,7 +342,8 @@ def test_runs_table_and_fig28_from_given_times():
     assert t.loc["sequential", "speedup"] == 1.0
     assert t.loc["pipeline (processes)", "ms_per_frame"] == 10.0
     assert t.loc["pipeline (processes)", "speedup"] == 2.0
-    assert t.iloc[-1]["speedup"] == pytest.approx(35.01 / 13.28)
+    s = source_figures()
+    assert t.iloc[-1]["speedup"] == pytest.approx(s["frame_sequential_ms"] / s["frame_bin_packed_ms"])
     fig = rt.fig28_histogram(timing)
     assert "Fig. 28" in _suptitle(fig)
     legend = [x.get_text() for x in fig.axes[0].get_legend().get_texts()]

@@ -19,9 +19,10 @@ here, so that the tests can run it without a kernel:
 * the widget :func:`make_stress_explorer` (callback :func:`render_stress`);
 * exercise checkers :func:`check_07_1`, :func:`check_07_2`, :func:`check_07_3`.
 
-The source's figures (thesis chapter VI; reference figures in docs/errata.md) are in
-:data:`SOURCE`; they are typed in from the thesis here, not taken from the
-package, so that the comparison does not check the package against itself.
+The source's figures (thesis chapter VI) are in :data:`SOURCE`, read from the
+one data file that holds them (``needleloc/data/thesis_reference.json``; what
+they mean: docs/errata.md). They are typed in from the thesis there, never
+computed, so the comparison does not check the package against itself.
 
 Coordinates: conventions C1 (x = column, y = row down, px); mm = px x
 :data:`PIXEL_MM` (0.06 mm/px for the bundled data).
@@ -36,6 +37,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+
+from needleloc.reference import source_figures
 
 from coursework import DATA, Check, Explorer, check_choice, check_number, not_answered
 
@@ -53,19 +56,10 @@ SEQUENCE = DATA / "sequence"
 #: Pixel spacing of the bundled images (mm per px).
 PIXEL_MM = 0.06
 
-#: The source's figures (thesis chapter VI; reference figures in docs/errata.md). Accuracy is against an
-#: OptiTrack optical tracker that is itself accurate to 1 mm / 1 deg.
-SOURCE = {
-    "angle_rms_deg": 2.29, "angle_n_images": 54,
-    "tip_rms_mm": 1.17, "tip_n_images": 38,
-    "detected": 1417, "n_images": 1417,                     # "in all of the images ... localized"
-    "tracking_rms_mm_best": 0.25, "tracking_rms_mm_worst": 0.84,   # simulation, dt 50 ms, 50 runs
-    "axis_ms": 17.00, "tip_ms": 12.95,
-    "frame_sequential_ms": 35.01, "frame_sequential_std_ms": 3.04,
-    "frame_bin_packed_ms": 13.28, "frame_bin_packed_std_ms": 3.30,
-    "no_entropy_tuning_ms": 46.05,
-    "tracker_mm": 1.0, "tracker_deg": 1.0,
-}
+#: The source's figures (thesis chapter VI), one flat dict read from the library's data file
+#: ``needleloc/data/thesis_reference.json`` (:func:`needleloc.reference.source_figures`). Accuracy is
+#: against an OptiTrack optical tracker that is itself accurate to 1 mm / 1 deg.
+SOURCE = source_figures()
 
 
 def _figure(**kw):
@@ -282,8 +276,8 @@ def error_figure(run: SampleRun | None = None):
     for med, g in df.groupby("medium"):
         ax1.plot(g["angle_true_deg"], g["angle_error_deg"], "o", label=med)
         ax2.plot(g["angle_true_deg"], g["tip_error_mm"], "o", label=med)
-    ax1.axhline(SOURCE["angle_rms_deg"], color="k", ls="--", lw=1, label="source RMS 2.29 deg")
-    ax2.axhline(SOURCE["tip_rms_mm"], color="k", ls="--", lw=1, label="source RMS 1.17 mm")
+    ax1.axhline(SOURCE["angle_rms_deg"], color="k", ls="--", lw=1, label=f"source RMS {SOURCE['angle_rms_deg']:.2f} deg")
+    ax2.axhline(SOURCE["tip_rms_mm"], color="k", ls="--", lw=1, label=f"source RMS {SOURCE['tip_rms_mm']:.2f} mm")
     ax1.set(xlabel="true angle (deg)", ylabel="angle error (deg)", title="Insertion angle error")
     ax2.set(xlabel="true angle (deg)", ylabel="tip error (mm)", title="Tip error")
     ax2.legend(fontsize=7, loc="upper right")
@@ -689,9 +683,10 @@ def filter_figure(image_name: str = "agar_R130_01.png"):
 
 # ----------------------------------------------------------------------------- exercises
 def check_07_1(answer) -> Check:
-    """Exercise 1: the localizer's own RMS tip error if the source's 1.17 mm includes a 1 mm tracker.
+    """Exercise 1: the localizer's own RMS tip error if the source's RMS tip error includes a 1 mm tracker.
 
-    Independent errors add in quadrature: 1.17^2 = e^2 + 1.0^2, e = sqrt(1.17^2 - 1) = 0.607 mm.
+    Independent errors add in quadrature: m^2 = e^2 + t^2 with m the source's RMS tip
+    error and t the tracker's (:data:`SOURCE`), so e = sqrt(m^2 - t^2) (0.607 mm).
     """
     if not_answered(answer):
         return Check(False, "no answer yet: set answer_1 to the localizer's own RMS tip error in mm.")
@@ -699,24 +694,26 @@ def check_07_1(answer) -> Check:
         a = float(answer)
     except (TypeError, ValueError):
         return Check(False, f"the answer should be a number of mm, got {answer!r}.")
-    expected = math.sqrt(SOURCE["tip_rms_mm"] ** 2 - SOURCE["tracker_mm"] ** 2)
-    if abs(a - 0.17) < 0.01:
-        return Check(False, "0.17 mm is 1.17 - 1.0: you subtracted the errors, but independent "
+    m, t = SOURCE["tip_rms_mm"], SOURCE["tracker_mm"]
+    expected = math.sqrt(m ** 2 - t ** 2)
+    if abs(a - (m - t)) < 0.01:
+        return Check(False, f"{m - t:.2f} mm is {m:g} - {t:g}: you subtracted the errors, but independent "
                             "errors add in quadrature (their variances add).")
-    if abs(a - math.hypot(1.17, 1.0)) < 0.01:
-        return Check(False, "1.54 mm is sqrt(1.17^2 + 1^2): the measured 1.17 mm already contains the "
-                            "tracker's error, so its variance must be taken away, not added.")
-    if abs(a - 1.17) < 0.005:
-        return Check(False, "1.17 mm is what the source measured against the tracker: it includes the "
-                            "tracker's own 1 mm error.")
-    if abs(a - (1.17 ** 2 - 1.0)) < 0.005:
-        return Check(False, "0.369 is a variance (mm^2): take its square root.")
+    if abs(a - math.hypot(m, t)) < 0.01:
+        return Check(False, f"{math.hypot(m, t):.2f} mm is sqrt({m:g}^2 + {t:g}^2): the measured {m:g} mm "
+                            "already contains the tracker's error, so its variance must be taken away, "
+                            "not added.")
+    if abs(a - m) < 0.005:
+        return Check(False, f"{m:g} mm is what the source measured against the tracker: it includes the "
+                            f"tracker's own {t:g} mm error.")
+    if abs(a - (m ** 2 - t ** 2)) < 0.005:
+        return Check(False, f"{m ** 2 - t ** 2:.3g} is a variance (mm^2): take its square root.")
     return check_number(a, expected, abs_tol=0.01, what="the localizer's own RMS tip error", unit="mm",
-                        hint="Use 1.17^2 = e^2 + 1.0^2 and solve for e.")
+                        hint=f"Use {m:g}^2 = e^2 + {t:g}^2 and solve for e.")
 
 
 def check_07_2(answer) -> Check:
-    """Exercise 2: the time cut (%) of the measured 35.01 -> 13.28 ms (errata E11: 62 %, not 56 %)."""
+    """Exercise 2: the time cut (%) of the source's measured sequential -> bin-packed ms (errata E11: 62 %, not 56 %)."""
     if not_answered(answer):
         return Check(False, "no answer yet: set answer_2 to the cut in processing time, in percent.")
     try:
@@ -731,11 +728,11 @@ def check_07_2(answer) -> Check:
     if abs(a - expected / 100.0) < 0.005:
         return Check(False, f"{a:g} is a fraction: give it in percent.")
     if abs(a - seq / pipe) < 0.02:
-        return Check(False, f"{a:g} is the speed-up (35.01 / 13.28), not the cut in percent.")
+        return Check(False, f"{a:g} is the speed-up ({seq:g} / {pipe:g}), not the cut in percent.")
     if abs(a - 100.0 * pipe / seq) < 0.5:
-        return Check(False, f"{a:g} % is the time that is left (13.28 / 35.01), not the time cut.")
+        return Check(False, f"{a:g} % is the time that is left ({pipe:g} / {seq:g}), not the time cut.")
     if abs(a - 100.0 * (seq - pipe) / pipe) < 0.5:
-        return Check(False, f"{a:g} % divides by the pipelined time; a cut is relative to the original 35.01 ms.")
+        return Check(False, f"{a:g} % divides by the pipelined time; a cut is relative to the original {seq:g} ms.")
     return check_number(a, expected, abs_tol=0.3, what="the measured time cut", unit="%",
                         hint="Cut = (t_sequential - t_pipelined) / t_sequential x 100.")
 

@@ -30,15 +30,20 @@ from pathlib import Path
 
 import numpy as np
 
+from needleloc.reference import source_figures
+
 from coursework import DATA, Check, Explorer, check_choice, not_answered
 
 __all__ = [
-    "DATA", "STAGE_TABLE3_ROWS", "SOURCE_BINS", "table3_frame", "sample_frames", "measure_stages",
+    "DATA", "SOURCE", "STAGE_TABLE3_ROWS", "SOURCE_BINS", "table3_frame", "sample_frames", "measure_stages",
     "sequential_schedule", "pipeline_schedule", "makespan_ms", "fig26_gantt", "render_gantt",
     "make_gantt_explorer", "ideal_speedups", "time_runs", "runs_table", "fig28_histogram",
     "EX6_1_TIMES", "check_6_1", "check_6_2", "EX6_3_CHOICES", "check_6_3",
 ]
 
+
+#: The source's reference figures (one flat dict, from ``needleloc/data/thesis_reference.json``).
+SOURCE = source_figures()
 
 #: What of Table 3 each stage of the toolkit's localizer covers (stage names:
 #: :data:`needleloc.locate.STAGE_NAMES`); "ours" marks what the source does not have.
@@ -96,8 +101,9 @@ def table3_frame(k: int = 4):
         One row per stage: ``stage``, ``mean_ms``, ``std_ms`` (C++/OpenCV,
         Xeon E5-2620 2 GHz), ``source_bin`` (:data:`SOURCE_BINS`) and
         ``packed_bin`` (:func:`needleloc.pipeline.pack_bins` into ``k`` bins).
-        ``df.attrs``: ``total_ms`` (30.23; the table's "overall" row says
-        35.01, the rest is not itemised), ``source_bin_ms`` and
+        ``df.attrs``: ``total_ms`` (30.23; the table's "overall" row,
+        :data:`SOURCE` ``frame_sequential_ms``, is larger: the rest is not
+        itemised), ``overall_ms`` (that row), ``source_bin_ms`` and
         ``packed_bin_ms`` (bin sums).
     """
     import pandas as pd
@@ -114,6 +120,8 @@ def table3_frame(k: int = 4):
                            source_bin=[src[n] for n in names],
                            packed_bin=[packed[i] for i in range(len(names))]))
     df.attrs["total_ms"] = float(np.sum(mean))
+    df.attrs["overall_ms"] = SOURCE["frame_sequential_ms"]
+    df.attrs["overall_std_ms"] = SOURCE["frame_sequential_std_ms"]
     df.attrs["source_bin_ms"] = {b: round(float(df.loc[df.source_bin == b, "mean_ms"].sum()), 2)
                                  for b in SOURCE_BINS}
     df.attrs["packed_bin_ms"] = {f"B{j + 1}": round(v, 2)
@@ -524,8 +532,9 @@ def runs_table(timing: dict):
         c = np.asarray(timing["ceiling_ms"], float)
         rows.append(dict(run="ceiling: processes on alternate whole frames", ms_per_frame=float(np.median(c)),
                          speedup=float(np.median(seq[:len(c)] / c)), latency_ms=float("nan")))
-    rows.append(dict(run="source, C++, 4 bins (sequential 35.01 ms)", ms_per_frame=13.28,
-                     speedup=35.01 / 13.28, latency_ms=float("nan")))
+    s_seq, s_packed = SOURCE["frame_sequential_ms"], SOURCE["frame_bin_packed_ms"]
+    rows.append(dict(run=f"source, C++, 4 bins (sequential {s_seq:.2f} ms)", ms_per_frame=s_packed,
+                     speedup=s_seq / s_packed, latency_ms=float("nan")))
     return pd.DataFrame(rows).set_index("run")
 
 
@@ -559,7 +568,9 @@ def fig28_histogram(timing: dict):
     ax.set_xlabel("processing time per frame (ms)")
     ax.set_ylabel("frames")
     ax.legend(fontsize=8, loc="best", title=f"this machine, {k} bins "
-              f"(source, C++: 35.01 +- 3.04 -> 13.28 +- 3.30 ms, 4 bins)", title_fontsize=8)
+              f"(source, C++: {SOURCE['frame_sequential_ms']:.2f} +- {SOURCE['frame_sequential_std_ms']:.2f} -> "
+              f"{SOURCE['frame_bin_packed_ms']:.2f} +- {SOURCE['frame_bin_packed_std_ms']:.2f} ms, 4 bins)",
+              title_fontsize=8)
     fig.suptitle("Reproduces Fig. 28 of the source (on this machine): processing time of the "
                  "sequential and the bin-packing methods", fontsize=10)
     return fig
@@ -640,14 +651,16 @@ def check_6_2(answer) -> Check:
     if not (math.isfinite(a) and math.isfinite(b)):
         return Check(False, "both values must be finite numbers (percent).")
     msgs = []
+    s_seq, s_packed = SOURCE["frame_sequential_ms"], SOURCE["frame_bin_packed_ms"]
+    measured_cut = 100.0 * (1.0 - s_packed / s_seq)
     ok_a = abs(a - first) <= 0.3
     ok_b = abs(b - steady) <= 0.3
     if abs(a - steady) <= 0.3 and abs(b - first) <= 0.3:
         return Check(False, "the two are swapped: the first 4 frames include the pipeline "
                      "filling (1.75 T), the steady state does not (T/4 per frame).")
     if not ok_a:
-        if abs(a - 62.1) <= 0.6:
-            msgs.append(f"{a:g} % is the source's MEASURED cut (35.01 -> 13.28 ms), not the "
+        if abs(a - measured_cut) <= 0.6:
+            msgs.append(f"{a:g} % is the source's MEASURED cut ({s_seq:.2f} -> {s_packed:.2f} ms), not the "
                         "schedule's 1.75 T against 4 T.")
         elif abs(a - 43.75) <= 0.3:
             msgs.append("43.75 % is what remains (1.75 T / 4 T), not the cut.")
@@ -674,7 +687,7 @@ def check_6_2(answer) -> Check:
     return Check(True, f"{first:.2f} % for the first 4 frames (the source's 56 %) and "
                  f"{steady:.0f} % per frame once the pipeline is full, i.e. a speed-up of 4. "
                  "Both are best cases: equal bins and at least 4 free cores; the source measured "
-                 "35.01 -> 13.28 ms, a 62 % cut (2.6x).")
+                 f"{s_seq:.2f} -> {s_packed:.2f} ms, a {measured_cut:.0f} % cut ({s_seq / s_packed:.1f}x).")
 
 
 #: Exercise 3: multiple choice, why one thread per bin gains little and one process per bin more.

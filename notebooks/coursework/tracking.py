@@ -38,6 +38,8 @@ from pathlib import Path
 
 import numpy as np
 
+from needleloc.reference import source_figures
+
 from coursework import DATA, Check, Explorer, check_choice, not_answered
 
 __all__ = [
@@ -851,7 +853,7 @@ def fig_qr_study(df):
     matplotlib.figure.Figure
         Left: RMS (mm) for every (q, r). Right: RMS against q / r (log axis),
         one colour per r, with the raw measurement RMS and the source's best
-        and worst (0.25 and 0.84 mm).
+        and worst (:func:`needleloc.reference.source_figures`).
     """
     t = qr_pivot(df)
     fig = _figure(11, 4)
@@ -873,8 +875,9 @@ def fig_qr_study(df):
         g = g.sort_values("q")
         a1.plot(g["q"] / r, g["rms_mm"], "o-", label=f"r = {r:g} mm")
     a1.axhline(float(df["raw_rms_mm"].iloc[0]), color="0.5", ls=":", label="raw measurements")
-    a1.axhline(0.25, color="tab:green", ls="--", lw=0.8, label="source best 0.25 mm")
-    a1.axhline(0.84, color="tab:red", ls="--", lw=0.8, label="source worst 0.84 mm")
+    best, worst = source_figures()["tracking_rms_mm_best"], source_figures()["tracking_rms_mm_worst"]
+    a1.axhline(best, color="tab:green", ls="--", lw=0.8, label=f"source best {best:.2f} mm")
+    a1.axhline(worst, color="tab:red", ls="--", lw=0.8, label=f"source worst {worst:.2f} mm")
     a1.set_xscale("log")
     a1.set_xlabel("q / r (s^-2)")
     a1.set_ylabel("RMS tip error (mm)")
