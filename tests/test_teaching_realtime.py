@@ -136,6 +136,22 @@ def test_render_kalman_lag_and_explorer():
     _changes(ex, measurement_noise_mm=0.1)
 
 
+def test_simulation_errors_compare_the_same_frames():
+    """Notebook 05: the run's Kalman RMS (0.535 mm) is above the raw one (0.362 mm) only because it
+    includes the misaligned, prediction-only frames; on the frames with a measurement it is lower."""
+    res = tr.run_simulation()
+    t = tr.simulation_errors(res)
+    assert list(t.index) == ["raw measurement", "Kalman", "Kalman, prediction only", "Kalman, all"]
+    n = t["n"]
+    assert n["raw measurement"] == n["Kalman"] == int(np.isfinite(res.raw_error_mm).sum())
+    assert n["Kalman"] + n["Kalman, prediction only"] == n["Kalman, all"] == res.n_frames
+    assert n["Kalman, prediction only"] == int(res.misaligned.sum())
+    rms = t["rms_mm"]
+    assert rms["raw measurement"] == pytest.approx(res.raw_rms_error_mm)
+    assert rms["Kalman, all"] == pytest.approx(res.rms_error_mm)
+    assert rms["Kalman"] < 0.8 * rms["raw measurement"] < rms["Kalman, all"] < rms["Kalman, prediction only"]
+
+
 def test_simulation_figures():
     res = tr.run_simulation()
     assert res.n_frames == 222 and res.mesh.shape == (11, 24)      # 11.1 s / 50 ms, Fig. 23 mesh

@@ -46,7 +46,7 @@ __all__ = [
     "Explorer", "DATA", "SEQUENCE_DIR", "sample_sequence", "fig_sequence_frames", "fig13_sequence_angle",
     "render_difference", "make_difference_explorer", "eq18_19_table", "kalman_matrices",
     "track_sample", "tracking_table", "fig22_tracking", "refilter", "render_kalman", "make_kalman_explorer",
-    "run_simulation", "FIG23_FRAMES", "fig23_snapshots", "fig24_error", "fig25_mesh", "draw_mesh_frame",
+    "run_simulation", "simulation_errors", "FIG23_FRAMES", "fig23_snapshots", "fig24_error", "fig25_mesh", "draw_mesh_frame",
     "mesh_animation", "render_mesh_frame", "make_mesh_explorer", "small_qr_study",
     "FULL_QR_TABLE", "full_qr_frame", "qr_pivot", "fig_qr_study",
     "EX5_1", "check_5_1", "EX5_2_CHOICES", "check_5_2", "EX5_3_COV", "check_5_3",
@@ -580,6 +580,40 @@ def run_simulation(mesh_nodes=(11, 24), *, rng: int = 0, kalman_q: float | None 
     q = DEFAULT_KALMAN_Q if kalman_q is None else float(kalman_q)
     r = DEFAULT_KALMAN_R if kalman_r is None else float(kalman_r)
     return _sim_cached(p, int(rng), q, r)
+
+
+def simulation_errors(res):
+    """Raw against Kalman RMS tip error of one simulation run, on the same frames.
+
+    ``res.raw_rms_error_mm`` is taken over the frames that have a measurement,
+    ``res.rms_error_mm`` over every frame with an estimate: the misaligned
+    frames included, where no measurement arrives and the filter only predicts
+    (its constant-velocity model carries the last velocity estimate forward
+    while the needle speeds up or slows down). Those two numbers are over
+    different frames; this table sets them side by side on the same ones.
+
+    Returns
+    -------
+    pandas.DataFrame
+        Index ``estimate``; columns ``frames`` (which), ``n`` and ``rms_mm``.
+        Rows: the raw measurement and the Kalman output on the frames with a
+        measurement, the Kalman prediction on the misaligned frames, the
+        Kalman output on every frame with an estimate.
+    """
+    import pandas as pd
+
+    meas = np.isfinite(res.raw_error_mm)
+    est = np.isfinite(res.error_mm)
+
+    def rms(e):
+        return float(np.sqrt(np.mean(e ** 2))) if e.size else float("nan")
+
+    rows = [("raw measurement", "frames with a measurement", meas, res.raw_error_mm),
+            ("Kalman", "the same frames", meas & est, res.error_mm),
+            ("Kalman, prediction only", "misaligned frames (no measurement)", est & ~meas, res.error_mm),
+            ("Kalman, all", "every frame with an estimate", est, res.error_mm)]
+    return pd.DataFrame([dict(estimate=name, frames=which, n=int(sel.sum()), rms_mm=rms(err[sel]))
+                         for name, which, sel, err in rows]).set_index("estimate")
 
 
 def draw_mesh_frame(ax, res, frame: int, *, magnify: float = 1.0, markers: bool = True,
