@@ -101,8 +101,8 @@ def test_summary_has_the_source_figures(job):
     assert "RMS angle error (deg)" in text and "ms per frame, pipelined" in text
     rows = {r["metric"]: r for r in json.loads((out / "summary.json").read_text())["rows"]}
     assert rows["detection (needle images)"]["toolkit"] == f"{m['n_detected']}/{m['n_needle']}"
-    assert float(rows["RMS tip error (mm)"]["toolkit"]) < 1.0          # target (the source: 1.17)
-    assert rows["RMS angle error (deg)"]["source"] == "2.29"
+    assert float(rows["RMS tip error (mm)"]["toolkit"]) < 1.0          # target (the source's is larger)
+    assert rows["RMS angle error (deg)"]["source"] == f"{ref['angle_rms_deg']:.2f}"
     if "pipelined_ms" in res["bench"]:
         assert rows["ms per frame, pipelined"]["toolkit"] != "n/a"
 

@@ -18,7 +18,7 @@ import pytest
 from needleloc import cli
 from needleloc.locate import Localization
 from needleloc.synth import needle_image
-from needleloc.reference import source_timings_ms
+from needleloc.reference import source_figures, source_timings_ms
 
 
 def fake_locate(image, pixel_mm=None, entry=None, **kw):
@@ -256,7 +256,8 @@ def test_evaluate_json(stand_in, truth_file, capsys):
     # angle: answer atan2(84, 103) vs truth atan2(80, 100), and 0 for the second image
     e0 = abs(np.degrees(np.arctan2(84, 103)) - np.degrees(np.arctan2(80, 100)))
     assert s["angle_rms_deg"] == pytest.approx((e0**2 / 2) ** 0.5)
-    assert d["source"]["angle_rms_deg"] == 2.29 and d["source"]["tip_rms_mm"] == 1.17
+    src = source_figures()
+    assert d["source"]["angle_rms_deg"] == src["angle_rms_deg"] and d["source"]["tip_rms_mm"] == src["tip_rms_mm"]
     assert len(d["images"]) == 4 and "no such file" in d["images"][3]["error"]
 
 
@@ -265,7 +266,7 @@ def test_evaluate_human_and_pixel_mm(stand_in, truth_file, capsys):
     assert code == 0
     assert "detection rate:          2/2" in out and "no-needle rejected:      1/1" in out
     assert "at 0.1 mm/px" in out and "RMS 0.35, median 0.25" in out  # 3.54 px and 2.5 px at 0.1 mm
-    assert "2.29 deg on 54 images" in out
+    assert f"{source_figures()['angle_rms_deg']} deg on {source_figures()['angle_n_images']} images" in out
 
 
 def test_evaluate_bad_truth_file_exit_2(tmp_path, capsys):

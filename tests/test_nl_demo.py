@@ -6,6 +6,7 @@ import pytest
 
 from needleloc import demo
 from needleloc.evaluate import load_truth
+from needleloc.reference import source_figures
 
 pytestmark = pytest.mark.skipif(not demo.DEFAULT_TRUTH.exists(), reason="data/samples not present")
 
@@ -22,5 +23,5 @@ def test_demo_writes_results_summary_and_overlays(tmp_path, capsys):
     img = cv2.imread(str(overlays[0]), cv2.IMREAD_COLOR)
     assert img.shape[1:] == (640, 3) and img.shape[0] > 480   # the frame and its caption band below
     summary = (tmp_path / "needle" / "summary.txt").read_text()
-    assert "detection rate" in summary and "2.29 deg" in summary
+    assert "detection rate" in summary and f"{source_figures()['angle_rms_deg']} deg" in summary
     assert "Results written to" in out

@@ -15,6 +15,7 @@ from needleloc.evaluate import (
     load_truth,
 )
 from needleloc.locate import Localization
+from needleloc.reference import source_figures
 from needleloc.synth import needle_image, no_needle_image
 
 PIXEL_MM = 0.06
@@ -151,8 +152,10 @@ def test_evaluate_pixel_mm_override_and_outputs(truth_set):
         assert col in df.columns
     assert df.loc[df.image == "missing.png", "error"].notna().all()
     text = rep.summary()
-    for s in ("detection rate", "3/4", "75.0 %", "RMS 3.11, median 3.00", "1/2", "2.29 deg on 54 images",
-              "1.17 mm on 38 images", "unreadable"):
+    src = source_figures()
+    for s in ("detection rate", "3/4", "75.0 %", "RMS 3.11, median 3.00", "1/2",
+              f"{src['angle_rms_deg']} deg on {src['angle_n_images']} images",
+              f"{src['tip_rms_mm']} mm on {src['tip_n_images']} images", "unreadable"):
         assert s in text, s
     d = rep.to_dict()
     json.dumps(d)  # JSON-ready
