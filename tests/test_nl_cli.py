@@ -18,6 +18,7 @@ import pytest
 from needleloc import cli
 from needleloc.locate import Localization
 from needleloc.synth import needle_image
+from needleloc.reference import source_figures, source_timings_ms
 
 
 def fake_locate(image, pixel_mm=None, entry=None, **kw):
@@ -255,7 +256,8 @@ def test_evaluate_json(stand_in, truth_file, capsys):
     # angle: answer atan2(84, 103) vs truth atan2(80, 100), and 0 for the second image
     e0 = abs(np.degrees(np.arctan2(84, 103)) - np.degrees(np.arctan2(80, 100)))
     assert s["angle_rms_deg"] == pytest.approx((e0**2 / 2) ** 0.5)
-    assert d["source"]["angle_rms_deg"] == 2.29 and d["source"]["tip_rms_mm"] == 1.17
+    src = source_figures()
+    assert d["source"]["angle_rms_deg"] == src["angle_rms_deg"] and d["source"]["tip_rms_mm"] == src["tip_rms_mm"]
     assert len(d["images"]) == 4 and "no such file" in d["images"][3]["error"]
 
 
@@ -264,7 +266,7 @@ def test_evaluate_human_and_pixel_mm(stand_in, truth_file, capsys):
     assert code == 0
     assert "detection rate:          2/2" in out and "no-needle rejected:      1/1" in out
     assert "at 0.1 mm/px" in out and "RMS 0.35, median 0.25" in out  # 3.54 px and 2.5 px at 0.1 mm
-    assert "2.29 deg on 54 images" in out
+    assert f"{source_figures()['angle_rms_deg']} deg on {source_figures()['angle_n_images']} images" in out
 
 
 def test_evaluate_bad_truth_file_exit_2(tmp_path, capsys):
@@ -286,7 +288,8 @@ def _check_bench_schema(d, frames, repeat):
         assert set(st) == STAT_KEYS and isinstance(st["mean_ms"], float)
         assert st["min_ms"] <= st["median_ms"] and st["min_ms"] <= st["mean_ms"]
     assert d["total"]["n"] == frames * repeat
-    assert d["source_timings_ms"]["frame_sequential"] == {"mean_ms": 35.01, "std_ms": 3.04}
+    seq_mean, seq_std = source_timings_ms()["frame_sequential"]
+    assert d["source_timings_ms"]["frame_sequential"] == {"mean_ms": seq_mean, "std_ms": seq_std}
     # the reference budget, measured on the same frames: one Gabor convolution + one median
     b = d["budget"]
     assert set(b) == {"gabor_filter", "median_blur", "total", "ratio", "ratio_median"}
@@ -317,7 +320,8 @@ def test_bench_synthetic_when_no_samples(stand_in, monkeypatch, capsys):
     _check_bench_schema(d, 8, 1)
     assert d["source"].startswith("synthetic") and d["image_shape"] == [480, 640]
     code, out, _ = run(["bench", "--repeat", "1"], capsys)
-    assert code == 0 and "total per frame" in out and "gabor" in out and "35.01" in out
+    assert code == 0 and "total per frame" in out and "gabor" in out \
+        and f"{source_timings_ms()['frame_sequential'][0]:.2f}" in out
     assert "reference budget" in out and "total / budget = " in out and "cv2.getNumThreads() = " in out
 
 

@@ -1,4 +1,4 @@
-"""Teaching modules of notebooks 5 and 6 (needleloc.teaching.tracking and .realtime).
+"""Teaching modules of notebooks 5 and 6 (coursework.tracking and .realtime).
 
 Render callbacks and figures are called without a kernel, every explorer is
 driven by setting a control's value, and every checker is given the right
@@ -17,8 +17,9 @@ import numpy as np
 import pytest
 
 from needleloc.pipeline import RunStats
-from needleloc.teaching import realtime as rt
-from needleloc.teaching import tracking as tr
+from coursework import realtime as rt
+from coursework import tracking as tr
+from needleloc.reference import source_figures
 
 
 def _titles(fig):
@@ -133,6 +134,22 @@ def test_render_kalman_lag_and_explorer():
     ex = tr.make_kalman_explorer()
     _changes(ex, accel_std_mm_s2=1000.0)
     _changes(ex, measurement_noise_mm=0.1)
+
+
+def test_simulation_errors_compare_the_same_frames():
+    """Notebook 05: the run's Kalman RMS (0.535 mm) is above the raw one (0.362 mm) only because it
+    includes the misaligned, prediction-only frames; on the frames with a measurement it is lower."""
+    res = tr.run_simulation()
+    t = tr.simulation_errors(res)
+    assert list(t.index) == ["raw measurement", "Kalman", "Kalman, prediction only", "Kalman, all"]
+    n = t["n"]
+    assert n["raw measurement"] == n["Kalman"] == int(np.isfinite(res.raw_error_mm).sum())
+    assert n["Kalman"] + n["Kalman, prediction only"] == n["Kalman, all"] == res.n_frames
+    assert n["Kalman, prediction only"] == int(res.misaligned.sum())
+    rms = t["rms_mm"]
+    assert rms["raw measurement"] == pytest.approx(res.raw_rms_error_mm)
+    assert rms["Kalman, all"] == pytest.approx(res.rms_error_mm)
+    assert rms["Kalman"] < 0.8 * rms["raw measurement"] < rms["Kalman, all"] < rms["Kalman, prediction only"]
 
 
 def test_simulation_figures():
@@ -341,7 +358,8 @@ def test_runs_table_and_fig28_from_given_times():
     assert t.loc["sequential", "speedup"] == 1.0
     assert t.loc["pipeline (processes)", "ms_per_frame"] == 10.0
     assert t.loc["pipeline (processes)", "speedup"] == 2.0
-    assert t.iloc[-1]["speedup"] == pytest.approx(35.01 / 13.28)
+    s = source_figures()
+    assert t.iloc[-1]["speedup"] == pytest.approx(s["frame_sequential_ms"] / s["frame_bin_packed_ms"])
     fig = rt.fig28_histogram(timing)
     assert "Fig. 28" in _suptitle(fig)
     legend = [x.get_text() for x in fig.axes[0].get_legend().get_texts()]
@@ -380,7 +398,7 @@ def test_check_6_3_gil():
 
 
 def test_explorer_output_is_a_display_bundle():
-    from phantomkit.teaching import Explorer as BaseExplorer
+    from coursework import Explorer as BaseExplorer
 
     ex = rt.make_gantt_explorer(k=2)
     assert isinstance(ex, BaseExplorer) and ex.calls == 1
@@ -390,6 +408,6 @@ def test_explorer_output_is_a_display_bundle():
     assert base64.b64decode(out["data"]["image/png"])[:8] == b"\x89PNG\r\n\x1a\n"
     ex.set(k=3)
     assert ex.output.outputs[0]["data"]["image/png"] != out["data"]["image/png"]
-    from phantomkit.teaching import display_bundle
+    from coursework import display_bundle
 
     assert "text/html" in display_bundle(rt.table3_frame())["data"]

@@ -38,20 +38,20 @@ from pathlib import Path
 
 import numpy as np
 
-from phantomkit.teaching import Check, Explorer, check_choice, not_answered
+from needleloc.reference import source_figures
+
+from coursework import DATA, Check, Explorer, check_choice, not_answered
 
 __all__ = [
     "Explorer", "DATA", "SEQUENCE_DIR", "sample_sequence", "fig_sequence_frames", "fig13_sequence_angle",
     "render_difference", "make_difference_explorer", "eq18_19_table", "kalman_matrices",
     "track_sample", "tracking_table", "fig22_tracking", "refilter", "render_kalman", "make_kalman_explorer",
-    "run_simulation", "FIG23_FRAMES", "fig23_snapshots", "fig24_error", "fig25_mesh", "draw_mesh_frame",
+    "run_simulation", "simulation_errors", "FIG23_FRAMES", "fig23_snapshots", "fig24_error", "fig25_mesh", "draw_mesh_frame",
     "mesh_animation", "render_mesh_frame", "make_mesh_explorer", "small_qr_study",
     "FULL_QR_TABLE", "full_qr_frame", "qr_pivot", "fig_qr_study",
     "EX5_1", "check_5_1", "EX5_2_CHOICES", "check_5_2", "EX5_3_COV", "check_5_3",
 ]
 
-#: The repository's data folder (sample images and the sample sequence).
-DATA = Path(__file__).resolve().parents[2] / "data"
 #: The 60-frame insertion sequence with its ground truth (``truth.json``).
 SEQUENCE_DIR = DATA / "sequence"
 
@@ -582,6 +582,40 @@ def run_simulation(mesh_nodes=(11, 24), *, rng: int = 0, kalman_q: float | None 
     return _sim_cached(p, int(rng), q, r)
 
 
+def simulation_errors(res):
+    """Raw against Kalman RMS tip error of one simulation run, on the same frames.
+
+    ``res.raw_rms_error_mm`` is taken over the frames that have a measurement,
+    ``res.rms_error_mm`` over every frame with an estimate: the misaligned
+    frames included, where no measurement arrives and the filter only predicts
+    (its constant-velocity model carries the last velocity estimate forward
+    while the needle speeds up or slows down). Those two numbers are over
+    different frames; this table sets them side by side on the same ones.
+
+    Returns
+    -------
+    pandas.DataFrame
+        Index ``estimate``; columns ``frames`` (which), ``n`` and ``rms_mm``.
+        Rows: the raw measurement and the Kalman output on the frames with a
+        measurement, the Kalman prediction on the misaligned frames, the
+        Kalman output on every frame with an estimate.
+    """
+    import pandas as pd
+
+    meas = np.isfinite(res.raw_error_mm)
+    est = np.isfinite(res.error_mm)
+
+    def rms(e):
+        return float(np.sqrt(np.mean(e ** 2))) if e.size else float("nan")
+
+    rows = [("raw measurement", "frames with a measurement", meas, res.raw_error_mm),
+            ("Kalman", "the same frames", meas & est, res.error_mm),
+            ("Kalman, prediction only", "misaligned frames (no measurement)", est & ~meas, res.error_mm),
+            ("Kalman, all", "every frame with an estimate", est, res.error_mm)]
+    return pd.DataFrame([dict(estimate=name, frames=which, n=int(sel.sum()), rms_mm=rms(err[sel]))
+                         for name, which, sel, err in rows]).set_index("estimate")
+
+
 def draw_mesh_frame(ax, res, frame: int, *, magnify: float = 1.0, markers: bool = True,
                     nodes: bool = False, roi: bool = True):
     """Draw the deformed mesh, ROI, suspicious region, target, needle and tips of one frame.
@@ -853,7 +887,7 @@ def fig_qr_study(df):
     matplotlib.figure.Figure
         Left: RMS (mm) for every (q, r). Right: RMS against q / r (log axis),
         one colour per r, with the raw measurement RMS and the source's best
-        and worst (0.25 and 0.84 mm).
+        and worst (:func:`needleloc.reference.source_figures`).
     """
     t = qr_pivot(df)
     fig = _figure(11, 4)
@@ -875,8 +909,9 @@ def fig_qr_study(df):
         g = g.sort_values("q")
         a1.plot(g["q"] / r, g["rms_mm"], "o-", label=f"r = {r:g} mm")
     a1.axhline(float(df["raw_rms_mm"].iloc[0]), color="0.5", ls=":", label="raw measurements")
-    a1.axhline(0.25, color="tab:green", ls="--", lw=0.8, label="source best 0.25 mm")
-    a1.axhline(0.84, color="tab:red", ls="--", lw=0.8, label="source worst 0.84 mm")
+    best, worst = source_figures()["tracking_rms_mm_best"], source_figures()["tracking_rms_mm_worst"]
+    a1.axhline(best, color="tab:green", ls="--", lw=0.8, label=f"source best {best:.2f} mm")
+    a1.axhline(worst, color="tab:red", ls="--", lw=0.8, label=f"source worst {worst:.2f} mm")
     a1.set_xscale("log")
     a1.set_xlabel("q / r (s^-2)")
     a1.set_ylabel("RMS tip error (mm)")
