@@ -151,7 +151,7 @@ from needleloc.kalman import CHI2_2DOF, KalmanTip
 
 __all__ = ["TrackRecord", "TrackerSettings", "DEFAULT_TRACKER", "track", "iter_track",
            "read_video", "video_fps", "make_kalman", "track_errors", "load_sequence",
-           "draw_track_frame", "write_track_gif", "add_parser", "cmd_track", "VIDEO_SUFFIXES",
+           "draw_track_frame", "draw_title_frame", "write_track_gif", "add_parser", "cmd_track", "VIDEO_SUFFIXES",
            "DECISIONS"]
 
 #: File suffixes taken as videos by the CLI (a single such argument).
@@ -1100,19 +1100,79 @@ def draw_track_frame(image, record: TrackRecord, *, truth_tip=None, pixel_mm: fl
     if tt is not None and record.tip is not None:
         e = float(np.hypot(*(np.asarray(record.tip) - tt)))
         cap += f"  error {e * pixel_mm:.2f} mm" if pixel_mm else f"  error {e:.1f} px"
-    legend = "truth +   measured x (orange: rejected)   predicted .   filtered o"
-    scale = max(0.35, min(h, w) / 1400)
-    th = int(round(22 * scale / 0.35))
-    cv2.rectangle(out, (0, 0), (w - 1, 2 * th + 4), (0, 0, 0), -1)
-    cv2.putText(out, cap[:int(w / (8 * scale / 0.35))], (4, th - 4), cv2.FONT_HERSHEY_SIMPLEX,
-                scale, C["text"], 1, cv2.LINE_AA)
-    cv2.putText(out, legend, (4, 2 * th - 2), cv2.FONT_HERSHEY_SIMPLEX, scale, C["text"], 1,
-                cv2.LINE_AA)
+    _caption_band(out, [cap], legend=True)
+    return out
+
+
+def _text_scale(h: int, w: int) -> float:
+    """Font scale of the captions: about 12 px high letters on a 480-line frame."""
+    return max(0.4, min(h, w) / 900.0)
+
+
+def _caption_band(out: np.ndarray, lines, *, legend: bool = True) -> None:
+    """Draw ``lines`` (white) and the marker legend (each marker in its colour) in a dark
+    band along the bottom of ``out`` (in place): readable at a glance, away from the
+    top of the frame where the needle enters."""
+    h, w = out.shape[:2]
+    C = TRACK_COLORS
+    font, scale = cv2.FONT_HERSHEY_SIMPLEX, _text_scale(h, w)
+    (_, th), base = cv2.getTextSize("Ag", font, scale, 1)
+    row = th + base + 6
+    n = len(lines) + (1 if legend else 0)
+    y0 = h - n * row - 4
+    band = out[y0:h]
+    band[:] = (band * 0.25).astype(out.dtype)
+    y = y0 + row - base - 2
+    for text in lines:
+        while cv2.getTextSize(text, font, scale, 1)[0][0] > w - 8 and len(text) > 4:
+            text = text[:-4] + "..."
+        cv2.putText(out, text, (4, y), font, scale, C["text"], 1, cv2.LINE_AA)
+        y += row
+    if legend:
+        x, k = 6, max(3, th // 2)
+        cy = y - th // 2
+        items = (("truth", "truth"), ("measured", "measured"), ("rejected", "rejected"),
+                 ("predicted", "predicted"), ("filtered", "filtered (Kalman)"))
+        for key, label in items:
+            c = C[key]
+            if key == "truth":
+                cv2.line(out, (x, cy), (x + 2 * k, cy), c, 2, cv2.LINE_AA)
+                cv2.line(out, (x + k, cy - k), (x + k, cy + k), c, 2, cv2.LINE_AA)
+            elif key in ("measured", "rejected"):
+                cv2.line(out, (x, cy - k), (x + 2 * k, cy + k), c, 2, cv2.LINE_AA)
+                cv2.line(out, (x, cy + k), (x + 2 * k, cy - k), c, 2, cv2.LINE_AA)
+            elif key == "predicted":
+                cv2.circle(out, (x + k, cy), max(2, k // 2 + 1), c, -1, cv2.LINE_AA)
+            else:
+                cv2.circle(out, (x + k, cy), k, c, 2, cv2.LINE_AA)
+            x += 2 * k + 5
+            cv2.putText(out, label, (x, y), font, scale, C["text"], 1, cv2.LINE_AA)
+            x += cv2.getTextSize(label, font, scale, 1)[0][0] + 14
+
+
+def draw_title_frame(image, lines) -> np.ndarray:
+    """A title picture for a tracking GIF: ``image`` (a frame where the needle shows)
+    dimmed, ``lines`` of text centred on it (the first larger), and the marker legend."""
+    g = as_gray_u8(image, name="image")
+    out = (cv2.cvtColor(g, cv2.COLOR_GRAY2BGR) * 0.55).astype(np.uint8)
+    h, w = g.shape
+    font, scale = cv2.FONT_HERSHEY_SIMPLEX, _text_scale(h, w)
+    sizes = [scale * 1.5] + [scale * 1.1] * (len(lines) - 1)
+    heights = [cv2.getTextSize("Ag", font, s, 1)[0][1] + 14 for s in sizes]
+    y = max(20, (h - sum(heights)) // 2)
+    for text, s, hh in zip(lines, sizes, heights):
+        thick = 2 if s > scale * 1.2 else 1
+        while cv2.getTextSize(text, font, s, thick)[0][0] > w - 12 and len(text) > 4:
+            text = text[:-4] + "..."
+        tw = cv2.getTextSize(text, font, s, thick)[0][0]
+        y += hh
+        cv2.putText(out, text, ((w - tw) // 2, y), font, s, TRACK_COLORS["text"], thick, cv2.LINE_AA)
+    _caption_band(out, [], legend=True)
     return out
 
 
 def write_track_gif(path, images, records, *, truth_tips=None, pixel_mm: float | None = None,
-                    fps: float | None = None) -> Path:
+                    fps: float | None = None, title=None, title_s: float = 2.5) -> Path:
     """Animated GIF of a tracked sequence at the frames' full resolution (:func:`draw_track_frame`).
 
     Parameters
@@ -1126,6 +1186,10 @@ def write_track_gif(path, images, records, *, truth_tips=None, pixel_mm: float |
     pixel_mm : float or None
     fps : float or None
         Playback rate (default: from the records' times, else 10).
+    title : sequence of str or None
+        Lines of a title picture shown first for ``title_s`` seconds
+        (:func:`draw_title_frame`, drawn on the last frame with a filtered
+        tip, so that the GIF does not open on plain speckle); None: no title.
 
     Returns
     -------
@@ -1161,7 +1225,16 @@ def write_track_gif(path, images, records, *, truth_tips=None, pixel_mm: float |
                                                                       dither=Image.Dither.NONE))
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    frames[0].save(path, save_all=True, append_images=frames[1:], duration=round(1000.0 / fps),
+    durations = [round(1000.0 / fps)] * len(frames)
+    if title:
+        # the needle at its longest: the last frame with a filtered tip
+        k = next((i for i in range(len(records) - 1, -1, -1) if records[i].tip is not None), 0)
+        im = read_image(images[k]) if isinstance(images[k], (str, Path)) else images[k]
+        bgr = draw_title_frame(im, list(title))
+        frames.insert(0, Image.fromarray(bgr[:, :, ::-1].copy()).quantize(palette=pal,
+                                                                         dither=Image.Dither.NONE))
+        durations.insert(0, round(1000.0 * title_s))
+    frames[0].save(path, save_all=True, append_images=frames[1:], duration=durations,
                    loop=0, optimize=False, disposal=1)
     return path
 
