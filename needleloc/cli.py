@@ -50,6 +50,10 @@
     ``results_identical``, ``cores`` and ``histogram`` (Fig. 28: per-frame ms
     sequential, output intervals pipelined). The pipelined part needs the real
     localizer: with ``_locate`` replaced (the tests' stand-in) it is left out.
+    The figures to quote are ``per_frame_ms`` (:func:`per_frame_ms`: ``locate``,
+    ``sequential``, ``pipelined``, ``speedup``), by the toolkit's one timing
+    definition, ``timing`` (:data:`TIMING_DEFINITION`): **warm, per frame,
+    median**; the last line of the text output gives them.
 
 Coordinates are pixels as in conventions C1 of docs/errata.md (x = column, y = row, origin at the
 centre of the top-left pixel); angles in degrees in [0, 180).
@@ -377,6 +381,43 @@ def _budget_ops(pixel_mm):
     return gabor, median
 
 
+#: The toolkit's one per-frame time (``needleloc bench``, ``make demo``, the README).
+TIMING_DEFINITION = ("warm (after a warm-up pass), per frame, median over every timed frame "
+                     "(frames x repeats); pipelined: the median interval between consecutive "
+                     "results once the pipeline is full")
+
+
+def per_frame_ms(out: dict) -> dict:
+    """The per-frame times of a bench result by :data:`TIMING_DEFINITION` (ms).
+
+    ``locate``: each warm ``locate`` call's wall time, median; ``sequential`` /
+    ``pipelined`` (when the pipeline was benchmarked): the median of the
+    sequential pass's frame times and of the pipelined output intervals
+    (``histogram``); ``speedup``: their ratio.
+    """
+    d = {"locate": float(out["total"]["median_ms"])}
+    h = out.get("histogram") or {}
+    if h.get("sequential_ms"):
+        d["sequential"] = float(np.median(h["sequential_ms"]))
+    if h.get("pipelined_ms"):
+        d["pipelined"] = float(np.median(h["pipelined_ms"]))
+    if d.get("sequential") and d.get("pipelined"):
+        d["speedup"] = d["sequential"] / d["pipelined"]
+    return d
+
+
+def format_per_frame(d: dict) -> str:
+    """One line: the per-frame times of :func:`per_frame_ms` with their definition."""
+    s = f"per frame (warm, median): locate {d['locate']:.1f} ms"
+    if "sequential" in d:
+        s += f"; sequential {d['sequential']:.1f} ms"
+    if "pipelined" in d:
+        s += f", pipelined {d['pipelined']:.1f} ms"
+    if "speedup" in d:
+        s += f", speed-up {d['speedup']:.2f}"
+    return s
+
+
 def cmd_bench(args) -> int:
     import cv2
 
@@ -409,6 +450,8 @@ def cmd_bench(args) -> int:
     out["threads"] = int(threads)
     if _locate is _LOCATE and args.bins > 0:
         out.update(_run_pipeline_bench(frames, args))
+    out["timing"] = TIMING_DEFINITION
+    out["per_frame_ms"] = per_frame_ms(out)
     if args.json:
         print(json.dumps(out))
     else:
@@ -437,6 +480,7 @@ def cmd_bench(args) -> int:
         print(f"  source (C++/OpenCV, Xeon E5-2620 2 GHz, 640 x 480): {src} ms")
         if "pipelined_ms" in out:
             _print_pipeline(out)
+        print(format_per_frame(out["per_frame_ms"]) + " -- " + TIMING_DEFINITION)
     return 1 if failed else 0
 
 

@@ -280,8 +280,11 @@ STAT_KEYS = {"mean_ms", "std_ms", "median_ms", "min_ms", "n"}
 
 def _check_bench_schema(d, frames, repeat):
     assert set(d) == {"source", "frames", "repeat", "image_shape", "stages", "total", "budget",
-                      "threads", "source_timings_ms"}
+                      "threads", "source_timings_ms", "timing", "per_frame_ms"}
     assert d["frames"] == frames and d["repeat"] == repeat
+    # the toolkit's one per-frame time: warm, per frame, median
+    assert d["timing"].startswith("warm (after a warm-up pass), per frame, median")
+    assert d["per_frame_ms"] == {"locate": d["total"]["median_ms"]}
     for st in list(d["stages"].values()) + [d["total"]]:
         assert set(st) == STAT_KEYS and isinstance(st["mean_ms"], float)
         assert st["min_ms"] <= st["median_ms"] and st["min_ms"] <= st["mean_ms"]
