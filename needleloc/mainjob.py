@@ -14,18 +14,28 @@ Run ``python -m needleloc.mainjob --out out``. It writes, under the output folde
                   ``track.csv`` (one row per frame: measured, filtered and true tip, px,
                   the filtered tip's error, mm, and the tracker's decision), ``errors.json``
                   (:func:`needleloc.track.track_errors` for the difference measure and, for
-                  comparison, the single-frame localizer), ``tracked.gif`` (every frame at
-                  full resolution: measured tip red, filtered tip green, truth magenta, the
-                  gate's decision) and ``sequences.json`` / ``sequences.txt``: data/sequence
-                  and the unseen sequences ``data/sequence_*`` scored with both measures
+                  comparison, the single-frame localizer), ``tracked.gif`` (a title, then
+                  every frame at full resolution: measured tip red, filtered tip green,
+                  truth magenta, a caption band with the decision and the error) and
+                  ``sequences.json`` / ``sequences.txt``: data/sequence and the unseen
+                  sequences ``data/sequence_*`` scored with both measures
                   (:func:`needleloc.evaluate.evaluate_sequence`: RMS, largest error, first
                   detection, beside the targets);
 - ``bench/bench.json``  ``needleloc bench --json`` (per-stage times, the reference budget,
-                  the bin-packed pipeline);
+                  the bin-packed pipeline, ``per_frame_ms``);
 - ``notebooks/NN_*.html``  every teaching notebook executed (in a temporary copy, so the
-                  repository's files stay without outputs) and rendered to HTML;
+                  repository's files stay without outputs) and rendered to HTML that works
+                  offline: MathJax from ``notebooks/mathjax/`` (copied from the locked
+                  package jupyter-server-mathjax), each widget as a snapshot of its output;
 - ``summary.txt`` and ``summary.json``  the summary table printed at the end: accuracy
-                  next to the source's figures and timing next to its 35.01 / 13.28 ms.
+                  next to the source's figures and timing next to its 35.01 / 13.28 ms;
+- ``index.html``  one page linking all of it (:func:`write_index`).
+
+Every time per frame is **warm, per frame, median** (:data:`needleloc.cli.TIMING_DEFINITION`),
+in the log, the summary, ``bench.json`` and the README alike.
+
+The log is short: one line per part and one or two with its result and where it went;
+the details (recipes, tables, per-image rows) are in the files.
 
 Options: ``--out DIR``, ``--skip-notebooks``, ``--skip-bench``, ``--bench-repeat N``.
 A part that fails is reported (traceback on stderr) and the job goes on with the
@@ -66,7 +76,8 @@ EVAL_SETS = (("real/needle", "real"), ("real/no-needle", "real"), ("hybrid/eval"
              ("realistic/linear_eval", "eval"), ("realistic/convex_eval", "eval"),
              ("realistic/artefacts_eval", "eval"))
 
-__all__ = ["run", "main", "run_notebooks", "track_part", "write_gif", "bench_part",
+__all__ = ["run", "main", "run_notebooks", "copy_for_execution", "render_offline", "embed_widget_snapshots",
+           "widget_snapshot_html", "install_mathjax", "write_index", "per_frame", "track_part", "write_gif", "bench_part",
            "sequences_part", "unseen_sequences",
            "evaluation_part", "format_evaluation", "summary_rows", "format_summary", "SOURCE", "EVAL_SETS"]
 
@@ -174,21 +185,34 @@ def track_part(out: Path, sequence: Path = SEQUENCE, *, compare_locate: bool = T
                 files=[f_csv, f_err])
 
 
-def write_gif(path: Path, records, seq, *, fps: float | None = None) -> Path:
-    """Animated GIF of a tracked sequence: one GIF frame per sequence frame, at full resolution.
+def write_gif(path: Path, records, seq, *, fps: float | None = None, errors: dict | None = None,
+              name: str = "data/sequence") -> Path:
+    """Animated GIF of a tracked sequence: a title picture, then one GIF frame per sequence
+    frame, at the frames' full resolution.
 
     :func:`needleloc.track.write_track_gif`: each frame is the B-mode image with
     the truth (magenta ``+``), the measured tip (red ``x``, orange when the
     tracker rejected it), the prediction (blue dot) and the Kalman-filtered
-    tip (green circle), the tracker's decision and the error in mm.
+    tip (green circle), and a caption band (frame, decision, error in mm, the
+    legend). The title (2.5 s, on the last frame with a tip: the needle, not
+    plain speckle) names the sequence, the frame where the needle is first measured
+    and, with ``errors`` (:func:`needleloc.track.track_errors`), the RMS error.
     """
     from needleloc.track import write_track_gif
 
     if not records:
         raise ValueError("no records to draw")
     fps = float(seq.get("fps") or 30.0) if fps is None else float(fps)
+    first = next((r.frame for r in records if r.tip is not None), None)
+    title = [f"Kalman tip tracking: {name}",
+             f"{len(records)} frames at {fps:g} fps"
+             + (f", pixel {seq['pixel_mm']:g} mm" if seq.get("pixel_mm") else ""),
+             "needle first measured at frame " + (str(first) if first is not None else "-")]
+    if errors and errors.get("filtered_rms_mm") is not None:
+        title.append(f"filtered tip RMS error {errors['filtered_rms_mm']:.2f} mm")
     return write_track_gif(path, seq["paths"][:len(records)], records,
-                           truth_tips=seq["tips"][:len(records)], pixel_mm=seq.get("pixel_mm"), fps=fps)
+                           truth_tips=seq["tips"][:len(records)], pixel_mm=seq.get("pixel_mm"), fps=fps,
+                           title=title)
 
 
 def unseen_sequences(data: Path = ROOT / "data") -> list[Path]:
@@ -246,15 +270,190 @@ def bench_part(out: Path, *, repeat: int = 2, images=None) -> dict:
 
 
 # ----------------------------------------------------------------------------- notebooks
+#: Where the rendered notebooks find MathJax: a copy of the files of the locked package
+#: ``jupyter-server-mathjax`` (MathJax 2.7) next to the HTML, so that equations render
+#: without network access (nbconvert's default loads MathJax from a CDN).
+MATHJAX_DIR = "mathjax"
+MATHJAX_CONFIG = "TeX-AMS-MML_HTMLorMML-full,Safe"
+WIDGET_STATE = "application/vnd.jupyter.widget-state+json"
+WIDGET_VIEW = "application/vnd.jupyter.widget-view+json"
+
+
+def copy_for_execution(src: Path, tmp: Path) -> Path:
+    """Copy notebook ``src`` into the temporary folder ``tmp`` where it is executed.
+
+    The kernel runs with ``tmp`` as its working directory, so the repository's
+    ``notebooks/`` are never written and stay without outputs. This is the one
+    place that decides what a notebook's execution copy holds.
+    """
+    copy = Path(tmp) / Path(src).name
+    shutil.copyfile(src, copy)
+    return copy
+
+
+def mathjax_source() -> Path:
+    """The MathJax 2 files shipped by the package ``jupyter-server-mathjax``."""
+    import jupyter_server_mathjax
+
+    static = Path(jupyter_server_mathjax.__file__).parent / "static"
+    if not (static / "MathJax.js").is_file():
+        raise FileNotFoundError(f"MathJax.js not found in {static} (is jupyter-server-mathjax installed?)")
+    return static
+
+
+def install_mathjax(out_dir: Path) -> Path:
+    """Copy MathJax (:func:`mathjax_source`) to ``out_dir/mathjax`` (once); return that folder."""
+    dest = Path(out_dir) / MATHJAX_DIR
+    if not (dest / "MathJax.js").is_file():
+        shutil.copytree(mathjax_source(), dest, dirs_exist_ok=True)
+    return dest
+
+
+def _html_escape(text: str) -> str:
+    import html
+
+    return html.escape(str(text), quote=True)
+
+
+def _widget_output_html(o: dict) -> str:
+    """One output of a widget Output as HTML: an image, HTML, or text."""
+    data = o.get("data") or {}
+    if o.get("output_type") == "stream":
+        return f"<pre>{_html_escape(o.get('text', ''))}</pre>"
+    if o.get("output_type") == "error":
+        return f"<pre>{_html_escape(o.get('ename', ''))}: {_html_escape(o.get('evalue', ''))}</pre>"
+    for mime in ("image/png", "image/jpeg"):
+        if mime in data:
+            b64 = "".join(data[mime]) if isinstance(data[mime], list) else data[mime]
+            return f'<img alt="widget output" src="data:{mime};base64,{b64.strip()}">'
+    if "image/svg+xml" in data:
+        svg = data["image/svg+xml"]
+        return "".join(svg) if isinstance(svg, list) else svg
+    if "text/html" in data:
+        h = data["text/html"]
+        return "".join(h) if isinstance(h, list) else h
+    if "text/plain" in data:
+        t = data["text/plain"]
+        return f"<pre>{_html_escape(''.join(t) if isinstance(t, list) else t)}</pre>"
+    return ""
+
+
+def widget_snapshot_html(model_id: str, state: dict) -> str | None:
+    """A static picture of the widget ``model_id``: its controls' values and its outputs.
+
+    ``state`` is the notebook's saved widget state (``model_id -> {model_name,
+    state}``, as nbclient stores it). The widget tree is walked from the view's
+    model (children ``IPY_MODEL_<id>``): every control with a description and a
+    value is listed as ``description = value``, every ``Output`` widget's current
+    outputs are embedded (images as base64). Returns None when the model is
+    not in the state.
+    """
+    if model_id not in state:
+        return None
+    controls, outputs, seen = [], [], set()
+
+    def walk(mid):
+        if mid in seen or mid not in state:
+            return
+        seen.add(mid)
+        m = state[mid]
+        st = m.get("state", {})
+        name = m.get("model_name", "")
+        if name == "OutputModel":
+            outputs.extend(st.get("outputs", []))
+        elif "value" in st and name not in ("HTMLModel", "HTMLMathModel", "LabelModel"):
+            desc = st.get("description") or name.replace("Model", "")
+            controls.append(f"{desc} = {st['value']}")
+        elif name in ("HTMLModel", "HTMLMathModel", "LabelModel") and st.get("value"):
+            outputs.append({"output_type": "display_data", "data": {"text/html": str(st["value"])}})
+        for ch in st.get("children", []) or []:
+            if isinstance(ch, str) and ch.startswith("IPY_MODEL_"):
+                walk(ch[len("IPY_MODEL_"):])
+
+    walk(model_id)
+    parts = ['<div class="widget-snapshot" style="border:1px solid #ccc;padding:6px;margin:4px 0">',
+             '<div class="widget-snapshot-caption" style="font-size:90%;color:#555">'
+             "Widget as it was when the notebook ran"
+             + (": " + _html_escape(", ".join(controls)) if controls else "")
+             + " (move it in JupyterLab: <code>make lab</code>)</div>"]
+    parts += [_widget_output_html(o) for o in outputs]
+    parts.append("</div>")
+    return "\n".join(parts)
+
+
+def embed_widget_snapshots(nb) -> int:
+    """Replace every widget view in ``nb``'s outputs by :func:`widget_snapshot_html`.
+
+    The rendered HTML then needs no widget manager (which nbconvert would load
+    from a CDN, and which could not run the widgets' Python callbacks anyway):
+    it shows each widget's current output as an image. The saved widget state is
+    removed from the metadata, so nbconvert adds no widget script. Returns the
+    number of widgets replaced.
+    """
+    state = (nb.metadata.get("widgets") or {}).get(WIDGET_STATE, {}).get("state", {})
+    n = 0
+    for cell in nb.cells:
+        if cell.cell_type != "code":
+            continue
+        new = []
+        for o in cell.get("outputs", []):
+            view = (o.get("data") or {}).get(WIDGET_VIEW) if o.get("output_type") in (
+                "display_data", "execute_result") else None
+            html = widget_snapshot_html(view.get("model_id", ""), state) if view else None
+            if view is None:
+                new.append(o)
+                continue
+            if html is None:
+                html = ('<div class="widget-snapshot">(widget not saved: '
+                        + _html_escape((o.get("data") or {}).get("text/plain", "")) + ")</div>")
+            new.append(nbformat_output(html))
+            n += 1
+        cell.outputs = new
+    nb.metadata.pop("widgets", None)
+    return n
+
+
+def nbformat_output(html: str):
+    from nbformat.v4 import new_output
+
+    return new_output("display_data", data={"text/html": html, "text/plain": "(widget snapshot)"})
+
+
+def offline_exporter():
+    """nbconvert's HTMLExporter with MathJax from ``mathjax/`` next to the HTML (no CDN)."""
+    from nbconvert import HTMLExporter
+
+    return HTMLExporter(mathjax_url=f"{MATHJAX_DIR}/MathJax.js?config={MATHJAX_CONFIG}",
+                        require_js_url="")
+
+
+def render_offline(nb, path: Path, exporter=None) -> Path:
+    """Write ``nb`` (executed) as a self-contained HTML file that needs no network.
+
+    Widgets become snapshots (:func:`embed_widget_snapshots`), MathJax is loaded
+    from ``mathjax/`` beside the file (:func:`install_mathjax`), the (unused)
+    require.js tag is dropped.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    install_mathjax(path.parent)
+    embed_widget_snapshots(nb)
+    body, _ = (exporter or offline_exporter()).from_notebook_node(nb)
+    body = body.replace('<script src=""></script>', "")
+    path.write_text(body, encoding="utf-8")
+    return path
+
+
 def run_notebooks(out_dir: Path, nb_dir: Path = NOTEBOOKS, *, pattern: str = "[0-9][0-9]_*.ipynb",
                   timeout: int = 180, kernel_name: str = "python3") -> list[dict]:
     """Execute every notebook ``nb_dir/pattern`` and render it to ``out_dir/<name>.html``.
 
-    Each notebook is read into memory and executed with nbclient from a
-    temporary folder holding a copy of it (the working directory of its
-    kernel), so the repository's files are never written and stay without
-    outputs. A notebook that raises is still rendered (with the error in its
-    cell) and reported; the others go on.
+    Each notebook is executed with nbclient in a temporary copy
+    (:func:`copy_for_execution`), so the repository's files are never written and
+    stay without outputs, then rendered for offline reading (:func:`render_offline`:
+    MathJax next to the HTML, widgets as snapshots of their output). A notebook
+    that raises is still rendered (with the error in its cell) and reported; the
+    others go on.
 
     Returns
     -------
@@ -264,11 +463,10 @@ def run_notebooks(out_dir: Path, nb_dir: Path = NOTEBOOKS, *, pattern: str = "[0
     """
     import nbformat
     from nbclient import NotebookClient
-    from nbconvert import HTMLExporter
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    exporter = HTMLExporter()
+    exporter = offline_exporter()
     results = []
     for src in sorted(Path(nb_dir).glob(pattern)):
         rec = dict(name=src.name, ok=False, seconds=0.0, html=None, error=None)
@@ -276,8 +474,7 @@ def run_notebooks(out_dir: Path, nb_dir: Path = NOTEBOOKS, *, pattern: str = "[0
         nb = None
         try:
             with tempfile.TemporaryDirectory(prefix="nb_") as tmp:
-                copy = Path(tmp) / src.name
-                shutil.copyfile(src, copy)
+                copy = copy_for_execution(src, Path(tmp))
                 nb = nbformat.read(copy, as_version=4)
                 client = NotebookClient(nb, timeout=timeout, kernel_name=kernel_name,
                                         resources={"metadata": {"path": tmp}})
@@ -291,10 +488,7 @@ def run_notebooks(out_dir: Path, nb_dir: Path = NOTEBOOKS, *, pattern: str = "[0
         rec["seconds"] = round(time.perf_counter() - t0, 2)
         if nb is not None:
             try:
-                body, _ = exporter.from_notebook_node(nb)
-                f = out_dir / (src.stem + ".html")
-                f.write_text(body, encoding="utf-8")
-                rec["html"] = str(f)
+                rec["html"] = str(render_offline(nb, out_dir / (src.stem + ".html"), exporter))
             except Exception as exc:
                 rec["ok"] = False
                 rec["error"] = (rec["error"] or "") + f" (HTML export failed: {exc})"
@@ -307,8 +501,23 @@ def _f(v, nd=2, unit=""):
     return "n/a" if v is None else f"{v:.{nd}f}{unit}"
 
 
+def per_frame(bench) -> dict:
+    """The bench's per-frame times by the toolkit's one definition (warm, per frame, median).
+
+    :func:`needleloc.cli.per_frame_ms`; ``{}`` without a bench.
+    """
+    from needleloc.cli import per_frame_ms
+
+    if not bench:
+        return {}
+    return bench.get("per_frame_ms") or per_frame_ms(bench)
+
+
 def summary_rows(report=None, tracking=None, bench=None) -> list[tuple[str, str, str]]:
-    """(metric, this toolkit, source) rows of the summary table; 'n/a' where a part is missing."""
+    """(metric, this toolkit, source) rows of the summary table; 'n/a' where a part is missing.
+
+    Times are per frame, warm, median (:func:`per_frame`; the source gives means).
+    """
     m = report.metrics() if report is not None else {}
     e = tracking["errors"] if tracking else {}
     rows = [
@@ -320,18 +529,19 @@ def summary_rows(report=None, tracking=None, bench=None) -> list[tuple[str, str,
          f"{m['n_rejected']}/{m['n_no_needle']}" if m else "n/a", "not reported"),
         ("tracking, filtered tip RMS (mm)", _f(e.get("filtered_rms_mm")), SOURCE["tracking_rms_mm"]),
     ]
-    b = bench or {}
-    seq = b.get("sequential_ms", (b.get("total") or {}).get("mean_ms"))
+    p = per_frame(bench)
     rows += [
-        ("ms per frame, sequential", _f(seq, 1), f"{SOURCE['sequential_ms']:.2f}"),
-        ("ms per frame, pipelined", _f(b.get("pipelined_ms"), 1), f"{SOURCE['pipelined_ms']:.2f}"),
-        ("speed-up", _f(b.get("speedup")), f"{SOURCE['speedup']:.2f}"),
+        ("ms per frame, sequential", _f(p.get("sequential", p.get("locate")), 1), f"{SOURCE['sequential_ms']:.2f}"),
+        ("ms per frame, pipelined", _f(p.get("pipelined"), 1), f"{SOURCE['pipelined_ms']:.2f}"),
+        ("speed-up", _f(p.get("speedup")), f"{SOURCE['speedup']:.2f}"),
     ]
     return rows
 
 
 def format_summary(rows, *, bench=None, parts=None) -> str:
-    """The summary table as text (with the bins/cores note and the parts' status)."""
+    """The summary table as text (with the timing definition, the bins/cores note and the parts' status)."""
+    from needleloc.cli import TIMING_DEFINITION
+
     w0 = max(len(r[0]) for r in rows)
     w1 = max(len("this toolkit"), *(len(r[1]) for r in rows))
     lines = [f"{'metric':<{w0}}  {'this toolkit':>{w1}}  source",
@@ -340,6 +550,7 @@ def format_summary(rows, *, bench=None, parts=None) -> str:
     lines.append("")
     lines.append("Source: real phantom images vs an optical tracker (1 mm / 1 deg), C++ on a Xeon 2 GHz "
                  "with 4 bins; here: simulated PyMUST images vs exact truth, Python.")
+    lines.append(f"ms per frame: {TIMING_DEFINITION} (the source's are means).")
     if bench and "bins" in bench:
         lines.append(f"Pipelined: {len(bench['bins'])} bins, one {bench.get('backend', 'process')} per bin, "
                      f"{bench.get('cores')} cores; sequential = OpenCV 1 thread "
@@ -351,110 +562,232 @@ def format_summary(rows, *, bench=None, parts=None) -> str:
     return "\n".join(lines)
 
 
+# ----------------------------------------------------------------------------- index page
+def _rel(path: Path, out: Path) -> str:
+    import urllib.parse
+
+    return urllib.parse.quote(Path(path).relative_to(out).as_posix())
+
+
+def _gallery(out: Path, folder: Path, limit: int | None = None) -> str:
+    from html import escape
+
+    pngs = sorted(Path(folder).glob("*.png"))
+    if not pngs:
+        return "<p>(no overlays)</p>"
+    shown = pngs if limit is None else pngs[:limit]
+    cells = [f'<a href="{_rel(p, out)}" title="{escape(p.stem)}"><figure><img loading="lazy" '
+             f'src="{_rel(p, out)}" alt="{escape(p.stem)}"><figcaption>{escape(p.stem)}</figcaption>'
+             f"</figure></a>" for p in shown]
+    more = "" if len(shown) == len(pngs) else f"<p>... and {len(pngs) - len(shown)} more in " \
+        f'<a href="{_rel(folder, out)}/">{escape(folder.relative_to(out).as_posix())}/</a></p>'
+    return '<div class="gallery">' + "".join(cells) + "</div>" + more
+
+
+def write_index(out: Path, res: dict) -> Path:
+    """``out/index.html``: one page linking every result of the job.
+
+    The summary table, the overlays as galleries of thumbnails (the sample
+    images and each evaluation set), the tracking GIF and files, the rendered
+    notebooks, the bench and the phantom plan. Links are relative: the page
+    works from the folder, offline, and after copying it elsewhere.
+    """
+    from html import escape
+
+    from needleloc.cli import TIMING_DEFINITION
+
+    out = Path(out)
+
+    def link(p: Path, text: str | None = None) -> str:
+        return (f'<a href="{_rel(p, out)}">{escape(text or p.relative_to(out).as_posix())}</a>'
+                if p.exists() else f"{escape(text or p.name)} (missing)")
+
+    summary = (out / "summary.txt").read_text() if (out / "summary.txt").is_file() else "(no summary)"
+    h = ["<!DOCTYPE html>", '<html lang="en"><head><meta charset="utf-8">',
+         "<title>needleloc main job: results</title>",
+         "<style>body{font-family:sans-serif;margin:1.5em;max-width:1200px}"
+         "pre{background:#f6f6f6;padding:8px;overflow-x:auto;font-size:13px}"
+         ".gallery{display:flex;flex-wrap:wrap;gap:6px}.gallery figure{margin:0;width:170px}"
+         ".gallery img{width:170px;height:128px;object-fit:cover;border:1px solid #bbb}"
+         ".gallery figcaption{font-size:11px;overflow:hidden;white-space:nowrap;text-overflow:ellipsis}"
+         "h2{border-bottom:1px solid #ddd;margin-top:1.5em}</style></head><body>",
+         "<h1>needleloc main job: results</h1>",
+         f"<p>Written by <code>make demo</code> (<code>python -m needleloc.mainjob --out {escape(str(out))}</code>) "
+         f"on {time.strftime('%Y-%m-%d %H:%M')}. Every link is relative to this folder.</p>",
+         "<h2>Contents</h2><ul>"
+         '<li><a href="#summary">Summary</a></li><li><a href="#needle">Needle localization: overlays</a></li>'
+         '<li><a href="#evaluation">Evaluation sets</a></li><li><a href="#tracking">Tracking</a></li>'
+         '<li><a href="#notebooks">Notebooks</a></li><li><a href="#bench">Benchmark</a></li>'
+         '<li><a href="#phantom">Phantom plan</a></li></ul>',
+         '<h2 id="summary">Summary: this toolkit next to the source</h2>', f"<pre>{escape(summary)}</pre>",
+         '<h2 id="needle">Needle localization on the sample images</h2>',
+         f"<p>{link(out / 'needle' / 'summary.txt')}, {link(out / 'needle' / 'results.csv')}. "
+         "Overlays: axis green, ROI amber, tip red, truth magenta.</p>",
+         _gallery(out, out / "needle" / "overlays"),
+         '<h2 id="evaluation">Evaluation sets (never fitted or tuned on)</h2>',
+         f"<p>{link(out / 'evaluation' / 'summary.txt')}</p>"]
+    for name, _ in EVAL_SETS:
+        d = out / "evaluation" / name.replace("/", "_")
+        if d.is_dir():
+            h.append(f"<h3>{escape(name)}</h3><p>{link(d / 'summary.txt')}, {link(d / 'results.csv')}</p>")
+            h.append(_gallery(out, d / "overlays", limit=24))
+    gif = out / "tracking" / "tracked.gif"
+    h += ['<h2 id="tracking">Tracking (Kalman filter, data/sequence)</h2>',
+          f"<p>{link(out / 'tracking' / 'track.csv')}, {link(out / 'tracking' / 'errors.json')}, "
+          f"{link(out / 'tracking' / 'sequences.txt')} (every sequence, both measures), "
+          f"{link(out / 'tracking' / 'sequences.json')}</p>",
+          f'<p><img src="{_rel(gif, out)}" alt="tracked sequence"></p>' if gif.is_file() else "<p>(no GIF)</p>",
+          '<h2 id="notebooks">Teaching notebooks, executed and rendered</h2>',
+          "<p>Equations and widgets render without network access (MathJax from "
+          "<code>notebooks/mathjax/</code>; each widget as it was when the notebook ran).</p><ul>"]
+    for r in res.get("notebooks") or []:
+        status = "" if r.get("ok") else f" <b>FAILED</b>: {escape(str(r.get('error')))}"
+        p = out / "notebooks" / (Path(r["name"]).stem + ".html")
+        h.append(f"<li>{link(p, Path(r['name']).stem)} ({r.get('seconds', 0):.0f} s){status}</li>")
+    if not res.get("notebooks"):
+        h.append("<li>(not rendered in this run)</li>")
+    h.append("</ul>")
+    pf = per_frame(res.get("bench"))
+    from needleloc.cli import format_per_frame
+
+    h += ['<h2 id="bench">Benchmark (<code>needleloc bench</code>)</h2>',
+          f"<p>{link(out / 'bench' / 'bench.json')}</p>",
+          f"<p>{escape(format_per_frame(pf)) if pf else '(not run)'}</p>",
+          f"<p>Definition: {escape(TIMING_DEFINITION)}.</p>",
+          '<h2 id="phantom">Phantom plan</h2><ul>']
+    ph = out / "phantom"
+    for p in sorted(ph.glob("*")) if ph.is_dir() else []:
+        h.append(f"<li>{link(p)}</li>")
+    h.append("</ul>")
+    plans = sorted(ph.glob("plan_*.txt")) if ph.is_dir() else []
+    if plans:
+        h.append(f"<pre>{escape(plans[0].read_text())}</pre>")
+    h.append("</body></html>")
+    f = out / "index.html"
+    f.write_text("\n".join(h) + "\n", encoding="utf-8")
+    return f
+
+
 # ----------------------------------------------------------------------------- job
 def run(out: Path, *, skip_notebooks: bool = False, skip_bench: bool = False, bench_repeat: int = 2,
         bench_images=None, nb_dir: Path = NOTEBOOKS, sequence: Path = SEQUENCE) -> dict:
     """Run every part of the main job into ``out``; returns what each part produced.
+
+    Prints a short progress log (one line per part, one with its result and
+    where it went), then the summary table and the path of ``out/index.html``
+    (:func:`write_index`). The details go to files, not to the log.
 
     Returns
     -------
     dict
         ``parts`` (name -> True/False/None for skipped), ``report``, ``evaluation``
         (:func:`evaluation_part`), ``tracking``,
-        ``bench``, ``notebooks`` (list from :func:`run_notebooks`), ``summary`` (text)
-        and ``exit_code`` (0 when every part ran, 1 otherwise).
+        ``bench``, ``notebooks`` (list from :func:`run_notebooks`), ``summary`` (text),
+        ``index`` (path) and ``exit_code`` (0 when every part ran, 1 otherwise).
     """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     parts: dict[str, bool | None] = {}
     res: dict = dict(report=None, evaluation=None, tracking=None, bench=None, notebooks=[])
+    n_parts = 6 + (not skip_bench) + (not skip_notebooks)
+    t_job = time.perf_counter()
+    print(f"needleloc main job -> {out}/  ({n_parts} parts; details go to files, listed in "
+          f"{out / 'index.html'})", flush=True)
+
+    def say(text):
+        print(f"      {text}", flush=True)
 
     def part(name, fn):
-        print(f"\n===== {name} =====", flush=True)
+        print(f"[{len(parts) + 1}/{n_parts}] {name} ...", flush=True)
         t0 = time.perf_counter()
         try:
             value = fn()
         except Exception:
             traceback.print_exc()
-            print(f"[{name}] FAILED (see the traceback above); going on", flush=True)
+            print("      FAILED (traceback on stderr); going on", flush=True)
             parts[name] = False
             return None
         parts[name] = True
-        print(f"[{name}] done in {time.perf_counter() - t0:.1f} s", flush=True)
+        say(f"done in {time.perf_counter() - t0:.1f} s")
         return value
 
     def needle():
         from needleloc import demo
 
         report, written = demo.run(out)
-        print(report.summary())
-        print(f"-> {out / 'needle'}/ (results.csv, summary.txt, "
-              f"{sum(1 for f in written if f.parent.name == 'overlays')} overlays)")
+        m = report.metrics()
+        say(f"{m['n_detected']}/{m['n_needle']} needles found, RMS angle {_f(m.get('angle_rms_deg'))} deg, "
+            f"RMS tip {_f(m.get('tip_rms_mm'))} mm, {m['n_rejected']}/{m['n_no_needle']} no-needle rejected")
+        say(f"-> {out / 'needle'}/ ({sum(1 for f in written if f.parent.name == 'overlays')} overlays)")
         return report
+
+    def evaluation():
+        rows = evaluation_part(out)
+        say(f"{len(rows)} sets (table in the summary) -> {out / 'evaluation'}/")
+        return rows
 
     def phantom():
         from phantomkit import demo
 
-        written = demo.run(out)
-        print(f"-> {len(written)} files in {out / 'phantom'}/")
+        buf = io.StringIO()
+        with contextlib.redirect_stdout(buf):    # the recipes go to files, not to the log
+            written = demo.run(out)
+        (out / "phantom").mkdir(parents=True, exist_ok=True)
+        (out / "phantom" / "log.txt").write_text(buf.getvalue())
+        plans = [f for f in written if Path(f).name.startswith("plan_")]
+        say(f"-> {out / 'phantom'}/ ({len(written)} files; the plan: "
+            f"{Path(plans[0]).name if plans else 'log.txt'})")
         return written
 
     def tracking():
         tr = track_part(out, sequence)
         e, el = tr["errors"], tr["errors_locate"]
-        print(f"difference measure: filtered tip RMS {_f(e['filtered_rms_mm'])} mm over "
-              f"{e['n_filtered']}/{e['n_needle']} needle frames; raw {_f(e['raw_rms_mm'])} mm over {e['n_raw']}")
+        s = (f"filtered tip RMS {_f(e['filtered_rms_mm'])} mm over {e['n_filtered']}/{e['n_needle']} "
+             f"needle frames (difference measure)")
         if el:
-            print(f"single-frame localizer (measure='locate'): filtered tip RMS {_f(el['filtered_rms_mm'])} mm "
-                  f"({el['n_without_estimate']} needle frames without an estimate)")
-        print(f"-> {out / 'tracking'}/track.csv, errors.json")
+            s += f"; single-frame localizer {_f(el['filtered_rms_mm'])} mm"
+        say(s)
+        say(f"-> {out / 'tracking'}/track.csv, errors.json")
         return tr
-
-    def sequences():
-        rows = sequences_part(out)
-        for r in rows:
-            m = r["metrics"]
-            print(f"  {r['sequence']:<22} {r['measure']:<10} RMS {_f(m['rms_mm'], 3)} mm, max "
-                  f"{_f(m['max_mm'], 3)} mm, first detection frame {m['first_detection']} "
-                  f"({_f(m['first_detection_shaft_mm'], 1)} mm of shaft)")
-        print(f"-> {out / 'tracking'}/sequences.json, sequences.txt")
-        return rows
 
     def gif():
         tr = res["tracking"]
         if tr is None:
             raise RuntimeError("no track to draw (the tracking part failed)")
-        f = write_gif(out / "tracking" / "tracked.gif", tr["records"], tr["seq"])
-        print(f"-> {f} ({len(tr['records'])} frames)")
+        f = write_gif(out / "tracking" / "tracked.gif", tr["records"], tr["seq"], errors=tr["errors"])
+        say(f"-> {f}")
         return f
 
+    def sequences():
+        rows = sequences_part(out)
+        worst = max((r["metrics"]["rms_mm"] for r in rows
+                     if r["measure"] == "difference" and r["metrics"].get("rms_mm") is not None), default=None)
+        say(f"{len(rows) // 2} sequences x 2 measures; difference measure worst RMS {_f(worst, 3)} mm")
+        say(f"-> {out / 'tracking'}/sequences.txt, sequences.json")
+        return rows
+
     def bench():
+        from needleloc.cli import format_per_frame
+
         b = bench_part(out, repeat=bench_repeat, images=bench_images)
-        print(f"locate: {b['total']['mean_ms']:.1f} ms per frame (median {b['total']['median_ms']:.1f}); "
-              f"sequential {_f(b.get('sequential_ms'), 1)} ms, pipelined {_f(b.get('pipelined_ms'), 1)} ms, "
-              f"speed-up {_f(b.get('speedup'))}")
-        print(f"-> {out / 'bench' / 'bench.json'}")
+        say(format_per_frame(per_frame(b)))
+        say(f"-> {out / 'bench' / 'bench.json'}")
         return b
 
     def notebooks():
         recs = run_notebooks(out / "notebooks", nb_dir)
-        for r in recs:
-            print(f"  {r['name']:<32} {'ok' if r['ok'] else 'FAILED'}  {r['seconds']:6.1f} s"
-                  + (f"  {r['error']}" if r["error"] else ""))
         res["notebooks"] = recs
-        bad = [r["name"] for r in recs if not r["ok"]]
+        for r in recs:
+            say(f"{r['name']:<36} {'ok' if r['ok'] else 'FAILED'} {r['seconds']:5.1f} s"
+                + (f"  {r['error']}" if r["error"] else ""))
         if not recs:
-            print("  (no notebooks found)")
-        print(f"-> {out / 'notebooks'}/ ({sum(r['html'] is not None for r in recs)} HTML files)")
+            say("(no notebooks found)")
+        say(f"-> {out / 'notebooks'}/ ({sum(r['html'] is not None for r in recs)} HTML files, "
+            f"readable offline)")
+        bad = [r["name"] for r in recs if not r["ok"]]
         if bad:
             raise RuntimeError(f"{len(bad)} notebook(s) failed: {', '.join(bad)}")
         return recs
-
-    def evaluation():
-        rows = evaluation_part(out)
-        print(format_evaluation(rows))
-        print(f"-> {out / 'evaluation'}/ (one folder per set, summary.txt)")
-        return rows
 
     res["report"] = part("needle localization (data/samples)", needle)
     res["evaluation"] = part("evaluation sets (real frames, hybrid, realistic)", evaluation)
@@ -479,11 +812,14 @@ def run(out: Path, *, skip_notebooks: bool = False, skip_bench: bool = False, be
     (out / "summary.txt").write_text(text + "\n")
     (out / "summary.json").write_text(json.dumps(
         {"rows": [dict(metric=a, toolkit=b, source=c) for a, b, c in rows],
+         "per_frame_ms": per_frame(res["bench"]),
          "parts": parts, "notebooks": res["notebooks"]}, indent=1) + "\n")
-    print("\n===== summary: this toolkit next to the source =====\n")
+    index = write_index(out, res)
+    print(f"\n===== summary: this toolkit next to the source ({time.perf_counter() - t_job:.0f} s) =====\n")
     print(text)
-    print(f"\nResults written to: {out}/")
-    res.update(parts=parts, summary=text, exit_code=0 if all(v is not False for v in parts.values()) else 1)
+    print(f"\nEvery result, linked from one page: {index}")
+    res.update(parts=parts, summary=text, index=index,
+               exit_code=0 if all(v is not False for v in parts.values()) else 1)
     return res
 
 

@@ -18,11 +18,44 @@ N_SAMPLES = len(json.loads((ROOT / "data" / "samples" / "truth.json").read_text(
 
 @pytest.fixture(scope="module")
 def job(tmp_path_factory):
+    import contextlib
+    import io
+
     out = tmp_path_factory.mktemp("out")
     # a short real bench: 8 frames of the sequence, one repeat
-    res = mainjob.run(out, skip_notebooks=True, bench_repeat=1,
-                      bench_images=sorted(SEQ.glob("*.png"))[20:28])
+    log = io.StringIO()
+    with contextlib.redirect_stdout(log):
+        res = mainjob.run(out, skip_notebooks=True, bench_repeat=1,
+                          bench_images=sorted(SEQ.glob("*.png"))[20:28])
+    res["log"] = log.getvalue()
     return out, res
+
+
+def test_log_is_short_and_ends_with_the_index(job):
+    out, res = job
+    log = res["log"]
+    progress = log.split("===== summary")[0].strip().splitlines()
+    assert len(progress) <= 30, "\n".join(progress)          # 7 parts here (no notebooks)
+    assert "[1/7] needle localization" in log and "[7/7] benchmark" in log
+    assert "Recipe" not in log and "recipe" not in progress[0]   # recipes go to files
+    assert log.rstrip().endswith(str(out / "index.html"))
+    assert "warm" in log and "median" in log                   # the one timing definition, said
+
+
+def test_index_links_every_result(job):
+    import re
+
+    out, res = job
+    page = (out / "index.html").read_text()
+    assert res["index"] == out / "index.html"
+    links = re.findall(r'(?:href|src)="([^"#]+)"', page)
+    for rel in links:
+        assert (out / __import__("urllib.parse").parse.unquote(rel)).exists(), rel
+    for must in ("needle/overlays/", "tracking/tracked.gif", "bench/bench.json", "phantom/plan_",
+                 "evaluation/summary.txt", "summary.txt"):
+        assert any(must in x for x in links), must
+    assert page.count('<figure><img loading="lazy"') >= N_SAMPLES
+    assert "warm (after a warm-up pass), per frame, median" in page
 
 
 def test_job_ran_every_part(job):
@@ -71,11 +104,16 @@ def test_gif_has_one_frame_per_sequence_frame(job):
 
     out, _ = job
     im = Image.open(out / "tracking" / "tracked.gif")
-    assert im.format == "GIF" and im.n_frames == N_FRAMES
+    assert im.format == "GIF" and im.n_frames == N_FRAMES + 1     # a title, then every frame
     assert im.size == (640, 480)                      # full resolution
+    assert im.info.get("duration") == 2500            # the title stays 2.5 s
+    im.seek(1)
     assert im.info.get("duration") in (30, 33, 34)
+    # the title is not plain speckle: drawn on a frame with the needle, with white text
+    im.seek(0)
+    assert any(min(c) >= 240 for _, c in im.convert("RGB").getcolors(maxcolors=4096))
     # the markers are drawn in colour: find a magenta (truth) pixel in a needle frame
-    im.seek(30)
+    im.seek(31)
     rgb = im.convert("RGB")
     assert (255, 0, 255) in {c for _, c in rgb.getcolors(maxcolors=4096)}
 
@@ -94,6 +132,14 @@ def test_summary_has_the_source_figures(job):
     m = res["report"].metrics()
     for s in ("2.29", "1.17", "35.01", "13.28", "2.64", "1417/1417", f"{m['n_detected']}/28", "5/5"):
         assert s in text, s
+    # one timing definition: the table's ms are the bench's warm per-frame medians
+    b = res["bench"]
+    assert "ms per frame: warm (after a warm-up pass), per frame, median" in text
+    assert b["per_frame_ms"]["locate"] == b["total"]["median_ms"]
+    if "pipelined_ms" in b:
+        import numpy as np
+
+        assert b["per_frame_ms"]["sequential"] == pytest.approx(np.median(b["histogram"]["sequential_ms"]))
     assert "RMS angle error (deg)" in text and "ms per frame, pipelined" in text
     rows = {r["metric"]: r for r in json.loads((out / "summary.json").read_text())["rows"]}
     assert rows["detection (needle images)"]["toolkit"] == f"{m['n_detected']}/{m['n_needle']}"
