@@ -43,7 +43,8 @@ $(HYBRID): $(STAMP) data/generate_hybrid.py data/scenes.py needleloc/synth.py ne
 	$(BIN)/python data/generate_hybrid.py
 	touch $@
 
-## The main job on the bundled data; results go to $(OUT)/.
+## The main job on the bundled data; results go to $(OUT)/, linked from $(OUT)/index.html
+## (the rendered notebooks in $(OUT)/notebooks/ work offline: MathJax is copied beside them).
 demo: $(STAMP) $(HYBRID)
 	$(BIN)/python -m needleloc.mainjob --out $(OUT)
 
@@ -51,8 +52,10 @@ demo: $(STAMP) $(HYBRID)
 test: $(STAMP) $(HYBRID)
 	$(BIN)/python -m pytest
 
-## Browser check: a widget notebook in JupyterLab in headless Chromium, a slider moved
-## (needs Debian's chromium + chromium-driver; .ci/run installs them when missing).
+## Browser check: each of the 7 notebooks in JupyterLab in headless Chromium, all cells run
+## (no error output), its first widget moved and its output changed; screenshots in
+## $(OUT)/browser/<notebook>/ (about 3.5 min; needs Debian's chromium + chromium-driver,
+## which .ci/run installs when missing).
 test-browser: $(STAMP)
 	$(BIN)/python tests/browser_check.py --out $(OUT)/browser
 

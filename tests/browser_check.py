@@ -1,38 +1,49 @@
 #!/usr/bin/env python
-"""Browser check of a teaching notebook: JupyterLab + headless Chromium.
+"""Browser check of the teaching notebooks: JupyterLab + headless Chromium.
 
-What it does, in order (each step is timed and named in a failure message):
+Every teaching notebook (default: ``notebooks/NN_*.ipynb``, all 7, in order;
+``--notebook`` once or more to choose) is opened in one JupyterLab in one
+headless Chromium, run top to bottom, and its first widget is moved. In order
+(each step is timed and named in a failure message):
 
-1. copy the notebook (outputs and saved widget state stripped) into a
+1. copy the notebooks (outputs and saved widget state stripped) into a
    temporary directory, so that JupyterLab's autosave never writes into the
-   repository's ``notebooks/``;
+   repository's ``notebooks/``; the notebooks' own folder goes first on the
+   kernels' ``PYTHONPATH``, so a helper package beside them imports as usual;
 2. start the venv's JupyterLab on 127.0.0.1 with a free port, a random token,
    ``--no-browser`` and the temporary directory as server root, with its
    config, settings, workspaces and runtime directories isolated in the
    temporary directory too; wait until ``/api/status`` answers;
 3. start headless Chromium through Selenium (``/usr/bin/chromium`` and
    ``/usr/bin/chromedriver``, else the first ``chromium``/``chromedriver``
-   on ``PATH``) and open ``/lab/tree/<notebook>``;
-4. wait for the notebook's kernel to be idle, run all cells (the JupyterLab
-   command ``notebook:run-all-cells`` through ``window.jupyterapp``, which
-   the server exposes with ``--LabApp.expose_app_in_browser``; or the
-   menu *Run > Run All Cells*), wait until every code cell has run, and fail
-   on the first cell error;
-5. find the first ipywidgets slider, record the image (``<img>`` of the
-   matplotlib figure, or the text) shown in the widget ``Output`` next to it,
-   move the slider one step with the arrow keys (or drag it), and wait until
-   that output changed;
-6. save screenshots (``before_page.png``, ``before_widget.png``,
-   ``after_page.png``, ``after_widget.png``; ``failure_page.png`` on failure)
-   and the JupyterLab/chromedriver logs under ``--out``.
+   on ``PATH``);
+4. per notebook: open ``/lab/tree/<notebook>?reset`` (a fresh workspace), wait
+   for its kernel to be idle, run all cells (the JupyterLab command
+   ``notebook:run-all-cells`` through ``window.jupyterapp``, which the server
+   exposes with ``--LabApp.expose_app_in_browser``; or the menu *Run > Run All
+   Cells*), wait until every code cell has run (``--run-timeout``), and fail
+   on the first error output;
+5. find the notebook's first widget that drives a widget ``Output`` (a
+   slider, dropdown, toggle buttons, radio buttons or checkbox: in practice the
+   first Explorer's first control), record the image (``<img>`` of the
+   matplotlib figure, or the text) of that ``Output``, move the control one step
+   (a slider by an arrow key, else a drag; a dropdown to the next option; another
+   choice; a checkbox toggled), and wait until the output changed;
+6. save screenshots under ``--out/<notebook>/`` (``ran_page.png``,
+   ``before_page.png``, ``before_widget.png``, ``after_page.png``,
+   ``after_widget.png``; ``failure_page.png`` on failure), shut the kernel
+   down and go on with the next notebook; the JupyterLab/chromedriver/console
+   logs go to ``--out``.
 
-Exit code 0 on success, 1 on failure (the message names the failed step),
-130 when interrupted. JupyterLab, its kernels and the browser are always shut
-down, also on Ctrl-C or SIGTERM.
+A failing notebook does not stop the others; the end lists every notebook
+(ok or FAILED, with the step) and the timings. Exit code 0 when all passed,
+1 when one failed, 130 when interrupted. JupyterLab, its kernels and the
+browser are always shut down, also on Ctrl-C or SIGTERM. About 3.5 min for
+the 7 notebooks on the project's 2-core machine.
 
 Usage::
 
-    .venv/bin/python tests/browser_check.py [--notebook PATH] [--out out/browser] [--timeout S]
+    .venv/bin/python tests/browser_check.py [--notebook PATH ...] [--out out/browser] [--timeout S]
 
 This is a script, not a pytest module (no ``test_`` prefix); its pure parts
 are unit-tested in ``tests/test_browser_check_unit.py``.
@@ -59,10 +70,11 @@ import urllib.request
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-DEFAULT_NOTEBOOK = ROOT / "notebooks" / "03_gabor_filter.ipynb"
+NOTEBOOKS = ROOT / "notebooks"
 FIXTURE_NOTEBOOK = ROOT / "tests" / "browser" / "widget_fixture.ipynb"
 DEFAULT_OUT = Path("out") / "browser"
 DEFAULT_TIMEOUT_S = 120.0
+DEFAULT_RUN_TIMEOUT_S = 300.0
 HOST = "127.0.0.1"
 CHROMIUM_CANDIDATES = ("/usr/bin/chromium",)
 CHROMIUM_NAMES = ("chromium", "chromium-browser", "google-chrome", "google-chrome-stable")
@@ -134,15 +146,19 @@ def parse_args(argv=None) -> argparse.Namespace:
     """Command-line options (see the module docstring)."""
     p = argparse.ArgumentParser(
         prog="browser_check.py",
-        description="Run a widget notebook in JupyterLab in headless Chromium, move a slider "
-                    "and check that the widget's output changes.")
-    p.add_argument("--notebook", type=Path, default=DEFAULT_NOTEBOOK,
-                   help="notebook to check (default: notebooks/03_gabor_filter.ipynb; "
-                        f"the fixture is {FIXTURE_NOTEBOOK.relative_to(ROOT)})")
+        description="Run the teaching notebooks in JupyterLab in headless Chromium, move each "
+                    "one's first widget and check that the widget's output changes.")
+    p.add_argument("--notebook", type=Path, action="append", dest="notebooks", default=None,
+                   metavar="NOTEBOOK",
+                   help="notebook to check; repeat for several (default: every notebooks/NN_*.ipynb, "
+                        f"in order; the fixture is {FIXTURE_NOTEBOOK.relative_to(ROOT)})")
     p.add_argument("--out", type=Path, default=DEFAULT_OUT,
                    help="folder for screenshots and logs (default: out/browser)")
     p.add_argument("--timeout", type=float, default=DEFAULT_TIMEOUT_S,
                    help="timeout of each wait, in seconds (default: %(default)s)")
+    p.add_argument("--run-timeout", type=float, default=DEFAULT_RUN_TIMEOUT_S,
+                   help="timeout for running all cells of one notebook, in seconds "
+                        "(default: %(default)s)")
     p.add_argument("--run-via", choices=("api", "menu"), default="api",
                    help="how to run all cells: the JupyterLab command through window.jupyterapp "
                         "(default; falls back to the menu if the app is not exposed) or the "
@@ -156,11 +172,20 @@ def parse_args(argv=None) -> argparse.Namespace:
     args = p.parse_args(argv)
     if not args.timeout > 0:
         p.error(f"--timeout must be > 0 s, got {args.timeout}")
+    if not args.run_timeout > 0:
+        p.error(f"--run-timeout must be > 0 s, got {args.run_timeout}")
+    if args.notebooks is None:
+        args.notebooks = default_notebooks()
     try:
         args.window = parse_window_size(args.window_size)
     except ValueError as e:
         p.error(str(e))
     return args
+
+
+def default_notebooks(folder: Path = NOTEBOOKS) -> list[Path]:
+    """The teaching notebooks checked by default: ``folder/NN_*.ipynb``, in order."""
+    return sorted(Path(folder).glob("[0-9][0-9]_*.ipynb"))
 
 
 def parse_window_size(text: str) -> tuple[int, int]:
@@ -240,8 +265,13 @@ def jupyter_command(port: int, token: str, root_dir: Path, python: str = sys.exe
             "--LabApp.extension_manager=readonly"] + (["--allow-root"] if as_root else [])
 
 
-def jupyter_env(base: Path, environ=None, python: str = sys.executable) -> dict:
-    """Environment of the JupyterLab process: config/settings/state isolated under ``base``."""
+def jupyter_env(base: Path, environ=None, python: str = sys.executable, pythonpath=()) -> dict:
+    """Environment of the JupyterLab process: config/settings/state isolated under ``base``.
+
+    ``pythonpath``: folders put first on the kernels' ``PYTHONPATH`` -- the notebooks'
+    own folder, so that a helper package beside the notebooks imports from the copies
+    the way it does from the originals.
+    """
     env = dict(os.environ if environ is None else environ)
     dirs = {"JUPYTER_CONFIG_DIR": "jupyter-config", "JUPYTER_RUNTIME_DIR": "jupyter-runtime",
             "JUPYTERLAB_SETTINGS_DIR": "lab-settings", "JUPYTERLAB_WORKSPACES_DIR": "lab-workspaces",
@@ -250,6 +280,9 @@ def jupyter_env(base: Path, environ=None, python: str = sys.executable) -> dict:
         env[var] = str(Path(base) / name)
     env["PATH"] = str(Path(python).parent) + os.pathsep + env.get("PATH", "")
     env.pop("JUPYTER_TOKEN", None)
+    if pythonpath:
+        env["PYTHONPATH"] = os.pathsep.join([*map(str, pythonpath)]
+                                            + ([env["PYTHONPATH"]] if env.get("PYTHONPATH") else []))
     return env
 
 
@@ -299,8 +332,9 @@ def output_changed(before: dict, after: dict) -> bool:
 class JupyterLab:
     """The JupyterLab server process (own session, so that its kernels go with it)."""
 
-    def __init__(self, root_dir: Path, state_dir: Path, log_path: Path):
+    def __init__(self, root_dir: Path, state_dir: Path, log_path: Path, extra_path=()):
         self.root_dir, self.state_dir, self.log_path = root_dir, state_dir, log_path
+        self.extra_path = list(extra_path)
         self.port = free_port()
         self.token = new_token()
         self.proc = None
@@ -311,7 +345,7 @@ class JupyterLab:
         return f"http://{HOST}:{self.port}"
 
     def start(self):
-        env = jupyter_env(self.state_dir)
+        env = jupyter_env(self.state_dir, pythonpath=self.extra_path)
         write_lab_settings(Path(env["JUPYTERLAB_SETTINGS_DIR"]))
         self._log = open(self.log_path, "w")
         self.proc = subprocess.Popen(jupyter_command(self.port, self.token, self.root_dir),
@@ -479,16 +513,6 @@ for (const w of app.shell.widgets('main')) {
 return false;
 """
 
-# The first slider's explorer box: the nearest ancestor holding a widget Output.
-JS_BOX = """
-let el = arguments[0];
-while (el && !el.classList.contains('jp-OutputArea-output')) {
-  if (el.querySelector && el.querySelector('.widget-output')) return el;
-  el = el.parentElement;
-}
-return null;
-"""
-
 JS_SIGNATURE = """
 const box = arguments[0];
 const outs = Array.from(box.querySelectorAll('.widget-output'));
@@ -514,23 +538,235 @@ def save_screens(driver, box, out: Path, prefix: str):
     box.screenshot(str(out / f"{prefix}_widget.png"))
 
 
-def run_check(args, steps: Steps, tmp: Path, cleanup: list):
+# JavaScript: the first control of the notebook that drives a widget Output, in page
+# order (the first Explorer's first control), with its kind and the box around it.
+JS_FIRST_CONTROL = """
+const SEL = '.widget-slider, .widget-dropdown, .widget-toggle-buttons, .widget-checkbox, .widget-radio-box';
+const boxOf = (el) => {
+  let e = el;
+  while (e && !e.classList.contains('jp-OutputArea-output')) {
+    if (e.querySelector && e.querySelector('.widget-output')) return e;
+    e = e.parentElement;
+  }
+  return null;
+};
+for (const c of document.querySelectorAll('.jp-Notebook ' + SEL.split(', ').join(', .jp-Notebook '))) {
+  if (!c.offsetParent) continue;                      // not displayed
+  if (c.parentElement && c.parentElement.closest('.widget-slider, .widget-dropdown, .widget-toggle-buttons, .widget-radio-box')) continue;
+  const box = boxOf(c);
+  if (!box) continue;
+  const kind = c.classList.contains('widget-slider') ? 'slider'
+             : c.classList.contains('widget-dropdown') ? 'dropdown'
+             : c.classList.contains('widget-toggle-buttons') ? 'toggle-buttons'
+             : c.classList.contains('widget-checkbox') ? 'checkbox' : 'radio';
+  const label = c.querySelector('.widget-label');
+  return {control: c, box: box, kind: kind, label: label ? label.innerText.trim() : ''};
+}
+return null;
+"""
+
+JS_CONTROL_VALUE = """
+const c = arguments[0], kind = arguments[1];
+if (kind === 'slider') {
+  const r = c.querySelector('.widget-readout');
+  const h = c.querySelector('.noUi-handle');
+  return (r && (r.value || r.innerText || '').trim()) || (h ? h.getAttribute('aria-valuenow') : '?');
+}
+if (kind === 'dropdown') { const s = c.querySelector('select'); return s ? s.value : '?'; }
+if (kind === 'toggle-buttons') {
+  const b = c.querySelector('button.mod-active'); return b ? b.innerText.trim() : '?';
+}
+if (kind === 'checkbox') { const i = c.querySelector('input'); return i ? String(i.checked) : '?'; }
+const i = c.querySelector('input:checked'); return i ? i.value : '?';
+"""
+
+
+def move_control(driver, control, kind: str):
+    """Change the control one step: a slider by an arrow key (else a drag), a dropdown to
+    the next option, toggle buttons / radio buttons to another choice, a checkbox toggled.
+    Returns how it was moved; raises when the shown value did not change."""
     from selenium.common.exceptions import TimeoutException
     from selenium.webdriver.common.action_chains import ActionChains
     from selenium.webdriver.common.by import By
     from selenium.webdriver.common.keys import Keys
+    from selenium.webdriver.support.ui import Select
 
+    value0 = driver.execute_script(JS_CONTROL_VALUE, control, kind)
+
+    def moved(d):
+        return d.execute_script(JS_CONTROL_VALUE, control, kind) != value0
+
+    if kind == "slider":
+        handle = control.find_element(By.CSS_SELECTOR, ".noUi-handle")
+        aria0, vmax = handle.get_attribute("aria-valuenow"), handle.get_attribute("aria-valuemax")
+        key = Keys.ARROW_LEFT if (vmax is not None and aria0 == vmax) else Keys.ARROW_RIGHT
+        driver.execute_script("arguments[0].focus();", handle)
+        handle.send_keys(key)
+        try:
+            wait_for(driver, 5, lambda d: moved(d) or handle.get_attribute("aria-valuenow") != aria0, "")
+            return "arrow key"
+        except TimeoutException:
+            dx = -60 if key == Keys.ARROW_LEFT else 60
+            ActionChains(driver).click_and_hold(handle).move_by_offset(dx, 0).release().perform()
+            wait_for(driver, 5, moved, "the slider handle did not move (arrow key and drag)")
+            return "drag"
+    if kind == "dropdown":
+        sel = Select(control.find_element(By.CSS_SELECTOR, "select"))
+        n = len(sel.options)
+        if n < 2:
+            raise RuntimeError("the first dropdown has a single option")
+        i = next((k for k, o in enumerate(sel.options) if o.is_selected()), 0)
+        sel.select_by_index((i + 1) % n)
+        how = "next option"
+    elif kind in ("toggle-buttons", "radio"):
+        css = "button:not(.mod-active)" if kind == "toggle-buttons" else "input:not(:checked)"
+        others = control.find_elements(By.CSS_SELECTOR, css)
+        if not others:
+            raise RuntimeError(f"the first {kind} widget has a single choice")
+        others[0].click()
+        how = "another choice"
+    else:
+        control.find_element(By.CSS_SELECTOR, "input").click()
+        how = "toggled"
+    wait_for(driver, 5, moved, f"the {kind} did not change ({how})")
+    return how
+
+
+def check_notebook(driver, lab, args, name: str, steps: Steps, out: Path) -> dict:
+    """Open notebook ``name`` (a fresh workspace), run all cells, fail on an error output,
+    move its first widget and wait until that widget's output changed; screenshots in
+    ``out``. Step names start with the notebook's stem."""
+    from selenium.common.exceptions import TimeoutException
+
+    T = args.timeout
+    stem = Path(name).stem
+    out.mkdir(parents=True, exist_ok=True)
+    with steps.step(f"{stem}: open and wait for an idle kernel"):
+        driver.get(lab_url(lab.port, name, lab.token) + "&reset")
+        wait_for(driver, T, lambda d: d.execute_script(
+            "return !!document.querySelector('.jp-Notebook') || !!window.jupyterapp"),
+            f"JupyterLab page did not load within {T:.0f} s")
+        api = args.run_via == "api" and driver.execute_script("return !!window.jupyterapp")
+        if args.run_via == "api" and not api:
+            log("window.jupyterapp is not exposed: using the menu")
+        if api:
+            def idle(d):
+                s = d.execute_script(JS_STATE, name)
+                return s if s.get("panel") and s.get("ready") and s.get("status") == "idle" else False
+            s = wait_for(driver, T, idle, f"kernel of {name} not idle within {T:.0f} s")
+            log(f"kernel {s['kernel']} idle; {s['total']} code cells")
+        else:
+            wait_for(driver, T, lambda d: _kernel_idle(lab), f"kernel of {name} not idle within {T:.0f} s")
+            wait_for(driver, T, lambda d: d.find_elements("css selector", ".jp-Notebook .jp-Cell"),
+                     "no notebook cells shown")
+
+    with steps.step(f"{stem}: run all cells"):
+        t_run = time.perf_counter()
+        if api:
+            if not driver.execute_script(JS_RUN_ALL, name):
+                raise RuntimeError("notebook panel not found in window.jupyterapp")
+        else:
+            run_all_via_menu(driver, T)
+        state_js = JS_STATE if api else JS_DOM_STATE
+        last = {}
+
+        def finished(d):
+            s = d.execute_script(state_js, name)
+            last.update(s)
+            idle = (s.get("status") == "idle") if api else _kernel_idle(lab)
+            if s.get("errors") and s["running"] == 0 and idle:
+                return s
+            return s if s["total"] and s["done"] == s["total"] and s["running"] == 0 and idle else False
+        try:
+            s = wait_for(driver, args.run_timeout, finished, "")
+        except TimeoutException:
+            raise TimeoutError(f"cells not finished within {args.run_timeout:.0f} s: {last.get('done')}/"
+                               f"{last.get('total')} done, {last.get('running')} running")
+        if s["errors"]:
+            e = s["errors"][0]
+            raise RuntimeError(f"cell {e['cell']} raised {e['ename']}: {e['evalue']}")
+        ran_s = time.perf_counter() - t_run
+        log(f"{s['done']}/{s['total']} code cells ran without error in {ran_s:.1f} s"
+            + (f"; {s['widgets']} widget(s) displayed" if api else ""))
+        ran = s
+        driver.save_screenshot(str(out / "ran_page.png"))
+
+    with steps.step(f"{stem}: find the first widget and its output"):
+        if api and not ran["widgets"]:
+            raise RuntimeError("the notebook ran but displayed no ipywidgets widget")
+        try:
+            found = wait_for(driver, T, lambda d: d.execute_script(JS_FIRST_CONTROL), "")
+        except TimeoutException:
+            shown = driver.execute_script(
+                "return Array.from(document.querySelectorAll('.jp-OutputArea-output'))"
+                ".map(e => e.innerText.trim()).filter(t => /Error displaying widget|"
+                "Box\\(|Slider\\(/.test(t)).slice(0, 2).join(' | ')")
+            hint = f" (outputs show: {shown[:200]!r}: is the widget manager installed?)" if shown else ""
+            raise TimeoutError(f"no widget control with an Output shown within {T:.0f} s{hint}")
+        control, box, kind = found["control"], found["box"], found["kind"]
+        label = found["label"] or "(no description)"
+
+        def rendered(d):
+            sig = d.execute_script(JS_SIGNATURE, box)
+            if sig["errored"]:
+                raise RuntimeError("the widget shows 'Error displaying widget'")
+            return sig if (sig["images"] or sig["text"]) else False
+        before = wait_for(driver, T, rendered, "the widget Output stayed empty")
+        value0 = driver.execute_script(JS_CONTROL_VALUE, control, kind)
+        log(f"first widget: {kind} {label!r} at {value0}; output {len(before['images'])} image(s), "
+            f"digest {image_digest(before)}")
+        save_screens(driver, box, out, "before")
+
+    with steps.step(f"{stem}: move the first widget"):
+        how = move_control(driver, control, kind)
+        value1 = driver.execute_script(JS_CONTROL_VALUE, control, kind)
+        log(f"{kind} {label!r} moved {value0} -> {value1} ({how})")
+
+    with steps.step(f"{stem}: wait for the output to change"):
+        try:
+            after = wait_for(driver, T, lambda d: (lambda s: s if output_changed(before, s) else False)(
+                d.execute_script(JS_SIGNATURE, box)), "")
+        except TimeoutException:
+            raise AssertionError(f"the widget output did not change within {T:.0f} s after "
+                                 f"moving the {kind} {label!r} {value0} -> {value1}")
+        log(f"output changed: digest {image_digest(before)} -> {image_digest(after)}")
+        save_screens(driver, box, out, "after")
+    return {"notebook": name, "kind": kind, "widget": label, "from": value0, "to": value1,
+            "before": image_digest(before), "after": image_digest(after),
+            "run_s": round(ran_s, 1)}
+
+
+def shutdown_kernels(lab: JupyterLab):
+    """Shut down every session's kernel (between notebooks: one kernel at a time)."""
+    for s in lab.api("/api/sessions") or []:
+        with contextlib.suppress(Exception):
+            lab.api(f"/api/sessions/{s['id']}", method="DELETE", timeout=10.0)
+    for k in lab.api("/api/kernels") or []:
+        with contextlib.suppress(Exception):
+            lab.api(f"/api/kernels/{k['id']}", method="DELETE", timeout=10.0)
+
+
+def run_check(args, steps: Steps, tmp: Path, cleanup: list) -> list[dict]:
+    """Check every notebook of ``args.notebooks`` in one JupyterLab and one browser.
+
+    Returns one dict per notebook: its result (see :func:`check_notebook`) or
+    ``{"notebook", "failed": step, "message"}``. A failing notebook does not stop
+    the others.
+    """
     out = args.out
     T = args.timeout
     with steps.step("copy notebook"):
         out.mkdir(parents=True, exist_ok=True)
         root = tmp / "root"
-        nb = copy_notebook(args.notebook, root)
-        name = nb.name
-        log(f"{args.notebook} -> {nb}")
+        names = []
+        for src in args.notebooks:
+            nb = copy_notebook(src, root)
+            names.append(nb.name)
+        log(f"{len(names)} notebook(s) copied to {root}")
 
     with steps.step("start JupyterLab"):
-        lab = JupyterLab(root, tmp / "state", out / "jupyterlab.log")
+        lab = JupyterLab(root, tmp / "state", out / "jupyterlab.log",
+                         extra_path=sorted({str(Path(s).resolve().parent) for s in args.notebooks}))
         cleanup.append(("JupyterLab", lab.stop))
         lab.start()
         status = lab.wait_ready(T)
@@ -541,137 +777,37 @@ def run_check(args, steps: Steps, tmp: Path, cleanup: list):
         cleanup.insert(0, ("browser", lambda: quit_browser(driver)))
     cleanup.insert(0, ("browser console log", lambda: save_console(driver, out)))
 
-    def fail_screens():
+    results = []
+    for name in names:
+        stem = Path(name).stem
+        t0 = time.perf_counter()
+        try:
+            r = check_notebook(driver, lab, args, name, steps, out / stem)
+            r["seconds"] = round(time.perf_counter() - t0, 1)
+            log(f"{stem}: OK in {r['seconds']:.1f} s")
+        except CheckFailed as e:
+            with contextlib.suppress(Exception):
+                driver.save_screenshot(str(out / stem / "failure_page.png"))
+            log(f"{stem}: FAILED at step '{e.step}': {e.message}")
+            r = {"notebook": name, "failed": e.step, "message": e.message,
+                 "seconds": round(time.perf_counter() - t0, 1)}
+        results.append(r)
         with contextlib.suppress(Exception):
-            driver.save_screenshot(str(out / "failure_page.png"))
-
-    try:
-        with steps.step("open notebook and wait for an idle kernel"):
-            driver.get(lab_url(lab.port, name, lab.token))
-            wait_for(driver, T, lambda d: d.execute_script(
-                "return !!document.querySelector('.jp-Notebook') || !!window.jupyterapp"),
-                f"JupyterLab page did not load within {T:.0f} s")
-            api = args.run_via == "api" and driver.execute_script("return !!window.jupyterapp")
-            if args.run_via == "api" and not api:
-                log("window.jupyterapp is not exposed: using the menu")
-            if api:
-                def idle(d):
-                    s = d.execute_script(JS_STATE, name)
-                    return s if s.get("panel") and s.get("ready") and s.get("status") == "idle" else False
-                s = wait_for(driver, T, idle, f"kernel of {name} not idle within {T:.0f} s")
-                log(f"kernel {s['kernel']} idle; {s['total']} code cells")
-            else:
-                wait_for(driver, T, lambda d: _kernel_idle(lab),
-                         f"kernel of {name} not idle within {T:.0f} s")
-                wait_for(driver, T, lambda d: d.find_elements(
-                    By.CSS_SELECTOR, ".jp-Notebook .jp-Cell"), "no notebook cells shown")
-
-        with steps.step("run all cells"):
-            if api:
-                if not driver.execute_script(JS_RUN_ALL, name):
-                    raise RuntimeError("notebook panel not found in window.jupyterapp")
-            else:
-                run_all_via_menu(driver, T)
-            state_js = JS_STATE if api else JS_DOM_STATE
-            last = {}
-
-            def finished(d):
-                s = d.execute_script(state_js, name)
-                last.update(s)
-                idle = (s.get("status") == "idle") if api else _kernel_idle(lab)
-                if s.get("errors") and s["running"] == 0 and idle:
-                    return s
-                return s if s["total"] and s["done"] == s["total"] and s["running"] == 0 and idle else False
-            try:
-                s = wait_for(driver, T, finished, "")
-            except TimeoutException:
-                raise TimeoutError(f"cells not finished within {T:.0f} s: {last.get('done')}/"
-                                   f"{last.get('total')} done, {last.get('running')} running")
-            if s["errors"]:
-                e = s["errors"][0]
-                raise RuntimeError(f"cell {e['cell']} raised {e['ename']}: {e['evalue']}")
-            log(f"{s['done']}/{s['total']} code cells ran without error"
-                + (f"; {s['widgets']} widget(s) displayed" if api else ""))
-            ran = s
-
-        with steps.step("find the first widget slider and its output"):
-            if api and not ran["widgets"]:
-                raise RuntimeError("the notebook ran but displayed no ipywidgets widget")
-            def slider_ready(d):
-                for h in d.find_elements(By.CSS_SELECTOR, ".jp-Notebook .widget-slider .noUi-handle"):
-                    if h.is_displayed():
-                        return h
-                return False
-            try:
-                handle = wait_for(driver, T, slider_ready, "")
-            except TimeoutException:
-                shown = driver.execute_script(
-                    "return Array.from(document.querySelectorAll('.jp-OutputArea-output'))"
-                    ".map(e => e.innerText.trim()).filter(t => /Error displaying widget|"
-                    "Box\\(|Slider\\(/.test(t)).slice(0, 2).join(' | ')")
-                hint = f" (outputs show: {shown[:200]!r}: is the widget manager installed?)" if shown else ""
-                raise TimeoutError(f"no widget slider shown within {T:.0f} s{hint}")
-            slider = handle.find_element(By.XPATH, "./ancestor::div[contains(@class,'widget-slider')][1]")
-            box = driver.execute_script(JS_BOX, slider)
-            if box is None:
-                raise RuntimeError("the first slider has no widget Output next to it "
-                                   "(expected a phantomkit.teaching.Explorer)")
-            labels = slider.find_elements(By.CSS_SELECTOR, ".widget-label")
-            label = labels[0].text.strip() if labels else "(no description)"
-
-            def rendered(d):
-                sig = d.execute_script(JS_SIGNATURE, box)
-                if sig["errored"]:
-                    raise RuntimeError("the widget shows 'Error displaying widget'")
-                return sig if (sig["images"] or sig["text"]) else False
-            before = wait_for(driver, T, rendered, "the widget Output stayed empty")
-            value0 = slider_value(slider, handle)
-            aria0 = handle.get_attribute("aria-valuenow")
-            log(f"slider {label!r} at {value0}; output {len(before['images'])} image(s), "
-                f"digest {image_digest(before)}")
-            save_screens(driver, box, out, "before")
-
-        with steps.step("move the slider"):
-            vmax = handle.get_attribute("aria-valuemax")
-            key = Keys.ARROW_LEFT if (vmax is not None and aria0 == vmax) else Keys.ARROW_RIGHT
-            driver.execute_script("arguments[0].focus();", handle)
-            handle.send_keys(key)
-            moved = lambda d: (handle.get_attribute("aria-valuenow") != aria0  # noqa: E731
-                               or slider_value(slider, handle) != value0)
-            try:
-                wait_for(driver, 5, moved, "")
-                how = "arrow key"
-            except TimeoutException:
-                dx = -60 if key == Keys.ARROW_LEFT else 60
-                ActionChains(driver).click_and_hold(handle).move_by_offset(dx, 0).release().perform()
-                wait_for(driver, 5, moved, "the slider handle did not move (arrow key and drag)")
-                how = "drag"
-            value1 = slider_value(slider, handle)
-            log(f"slider moved {value0} -> {value1} ({how})")
-
-        with steps.step("wait for the output to change"):
-            try:
-                after = wait_for(driver, T, lambda d: (lambda s: s if output_changed(before, s) else False)(
-                    d.execute_script(JS_SIGNATURE, box)), "")
-            except TimeoutException:
-                raise AssertionError(f"the widget output did not change within {T:.0f} s after "
-                                     f"moving the slider {value0} -> {value1}")
-            log(f"output changed: digest {image_digest(before)} -> {image_digest(after)}")
-            save_screens(driver, box, out, "after")
-    except BaseException:
-        fail_screens()
-        raise
-    return {"notebook": str(args.notebook), "slider": label, "from": value0, "to": value1,
-            "before": image_digest(before), "after": image_digest(after)}
+            shutdown_kernels(lab)
+    return results
 
 
-def slider_value(slider, handle) -> str:
-    """The slider's value as shown: its readout, else the handle's aria-valuenow."""
-    from selenium.webdriver.common.by import By
-
-    readout = slider.find_elements(By.CSS_SELECTOR, ".widget-readout")
-    text = readout[0].text.strip() if readout else ""
-    return text or (handle.get_attribute("aria-valuenow") or "?")
+def format_results(results) -> str:
+    """One line per notebook: OK (widget moved, seconds) or FAILED (step, message)."""
+    lines = []
+    for r in results:
+        stem = Path(r["notebook"]).stem
+        if "failed" in r:
+            lines.append(f"  FAILED {stem:<32} {r['seconds']:6.1f} s  at '{r['failed']}': {r['message']}")
+        else:
+            lines.append(f"  ok     {stem:<32} {r['seconds']:6.1f} s  cells {r['run_s']:5.1f} s; {r['kind']} "
+                         f"{r['widget']!r} {r['from']} -> {r['to']}: output {r['before']} -> {r['after']}")
+    return "\n".join(lines)
 
 
 def _kernel_idle(lab: JupyterLab) -> bool:
@@ -736,7 +872,7 @@ def _raise_interrupt(signum, frame):
 
 def main(argv=None) -> int:
     args = parse_args(argv)
-    args.notebook = args.notebook.resolve() if args.notebook.exists() else args.notebook
+    args.notebooks = [p.resolve() if p.exists() else p for p in args.notebooks]
     args.out = args.out.resolve()
     # Ctrl-C and SIGTERM raise KeyboardInterrupt, also when started with SIGINT
     # ignored (a background job of a non-interactive shell), so cleanup runs.
@@ -747,10 +883,13 @@ def main(argv=None) -> int:
     tmp = Path(tempfile.mkdtemp(prefix="browser-check-"))
     code = 1
     try:
-        result = run_check(args, steps, tmp, cleanup)
-        log(f"OK: moving slider {result['slider']!r} {result['from']} -> {result['to']} changed "
-            f"the output ({result['before']} -> {result['after']}); screenshots in {args.out}")
-        code = 0
+        results = run_check(args, steps, tmp, cleanup)
+        bad = [r for r in results if "failed" in r]
+        log(f"{len(results) - len(bad)}/{len(results)} notebooks ran without error and their first "
+            f"widget changed its output; screenshots in {args.out}/<notebook>/\n" + format_results(results))
+        if bad:
+            log(f"FAILED: {', '.join(Path(r['notebook']).stem for r in bad)}")
+        code = 1 if bad else 0
     except CheckFailed as e:
         log(f"FAILED at step '{e.step}': {e.message}")
     except KeyboardInterrupt:

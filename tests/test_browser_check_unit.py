@@ -48,7 +48,10 @@ def test_import_needs_no_selenium():
 
 def test_defaults(bc):
     a = bc.parse_args([])
-    assert a.notebook == ROOT / "notebooks" / "03_gabor_filter.ipynb"
+    # every teaching notebook, in order
+    assert a.notebooks == sorted((ROOT / "notebooks").glob("[0-9][0-9]_*.ipynb"))
+    assert len(a.notebooks) == 7 and a.notebooks[0].name.startswith("01_")
+    assert a.run_timeout == 300.0
     assert a.out == Path("out") / "browser"
     assert a.timeout == 120.0
     assert a.run_via == "api"
@@ -58,12 +61,14 @@ def test_defaults(bc):
 
 def test_options(bc):
     a = bc.parse_args(["--notebook", "x.ipynb", "--out", "o", "--timeout", "7.5",
-                       "--run-via", "menu", "--window-size", "800x600"])
-    assert (a.notebook, a.out, a.timeout, a.run_via, a.window) == \
-        (Path("x.ipynb"), Path("o"), 7.5, "menu", (800, 600))
+                       "--run-via", "menu", "--window-size", "800x600", "--notebook", "y.ipynb",
+                       "--run-timeout", "60"])
+    assert (a.notebooks, a.out, a.timeout, a.run_via, a.window, a.run_timeout) == \
+        ([Path("x.ipynb"), Path("y.ipynb")], Path("o"), 7.5, "menu", (800, 600), 60.0)
 
 
 @pytest.mark.parametrize("argv", [["--timeout", "0"], ["--timeout", "-3"], ["--timeout", "abc"],
+                                  ["--run-timeout", "0"],
                                   ["--run-via", "keyboard"], ["--window-size", "big"],
                                   ["--window-size", "100,100"], ["--bogus"]])
 def test_bad_options_exit_2(bc, argv, capsys):
@@ -257,3 +262,27 @@ def test_fixture_render_changes_with_the_slider():
     ex.controls["k"].value = 2
     assert ex.calls == calls + 1 and ex.last_signature != sig
     assert ex.last.axes[0].get_title() == "sin(2 x)"
+
+
+def test_jupyter_env_puts_the_notebooks_folder_on_pythonpath(bc, tmp_path):
+    env = bc.jupyter_env(tmp_path, environ={"PATH": "/bin", "PYTHONPATH": "/old"},
+                         pythonpath=[ROOT / "notebooks"])
+    assert env["PYTHONPATH"] == str(ROOT / "notebooks") + os.pathsep + "/old"
+    assert "PYTHONPATH" not in bc.jupyter_env(tmp_path, environ={"PATH": "/bin"})
+
+
+def test_format_results(bc):
+    text = bc.format_results([
+        {"notebook": "01_a.ipynb", "seconds": 12.0, "run_s": 8.0, "kind": "slider", "widget": "k",
+         "from": "1", "to": "2", "before": "aaa", "after": "bbb"},
+        {"notebook": "02_b.ipynb", "seconds": 3.0, "failed": "02_b: run all cells",
+         "message": "RuntimeError: cell 4 raised NameError: x"}])
+    ok, bad = text.splitlines()
+    assert ok.split()[:2] == ["ok", "01_a"] and "slider 'k' 1 -> 2" in ok
+    assert bad.split()[:2] == ["FAILED", "02_b"] and "cell 4 raised NameError" in bad
+
+
+def test_default_notebooks(bc, tmp_path):
+    for n in ("02_b.ipynb", "01_a.ipynb", "notes.ipynb", "1_x.ipynb"):
+        (tmp_path / n).write_text("{}")
+    assert [p.name for p in bc.default_notebooks(tmp_path)] == ["01_a.ipynb", "02_b.ipynb"]
