@@ -275,6 +275,12 @@ def bench_part(out: Path, *, repeat: int = 2, images=None) -> dict:
 #: without network access (nbconvert's default loads MathJax from a CDN).
 MATHJAX_DIR = "mathjax"
 MATHJAX_CONFIG = "TeX-AMS-MML_HTMLorMML-full,Safe"
+#: jupyter-server-mathjax ships the STIX-Web fonts only (as Jupyter's own pages use it):
+#: without this, MathJax looks for its TeX fonts and fails on stretchy delimiters and
+#: primes ("Math Processing Error").
+MATHJAX_FONTS = ('<script type="text/x-mathjax-config">MathJax.Hub.Config({"HTML-CSS": '
+                 '{availableFonts: [], preferredFont: null, webFont: "STIX-Web", imageFont: null}});'
+                 "</script>\n")
 WIDGET_STATE = "application/vnd.jupyter.widget-state+json"
 WIDGET_VIEW = "application/vnd.jupyter.widget-view+json"
 
@@ -440,6 +446,8 @@ def render_offline(nb, path: Path, exporter=None) -> Path:
     embed_widget_snapshots(nb)
     body, _ = (exporter or offline_exporter()).from_notebook_node(nb)
     body = body.replace('<script src=""></script>', "")
+    tag = f'<script src="{MATHJAX_DIR}/MathJax.js'
+    body = body.replace(tag, MATHJAX_FONTS + tag, 1)
     path.write_text(body, encoding="utf-8")
     return path
 
@@ -694,21 +702,28 @@ def run(out: Path, *, skip_notebooks: bool = False, skip_bench: bool = False, be
     print(f"needleloc main job -> {out}/  ({n_parts} parts; details go to files, listed in "
           f"{out / 'index.html'})", flush=True)
 
+    said: list[str] = []
+
     def say(text):
-        print(f"      {text}", flush=True)
+        said.append(text)
 
     def part(name, fn):
         print(f"[{len(parts) + 1}/{n_parts}] {name} ...", flush=True)
         t0 = time.perf_counter()
+        said.clear()
         try:
             value = fn()
         except Exception:
             traceback.print_exc()
-            print("      FAILED (traceback on stderr); going on", flush=True)
+            said.append("FAILED (traceback on stderr); going on")
             parts[name] = False
-            return None
-        parts[name] = True
-        say(f"done in {time.perf_counter() - t0:.1f} s")
+            value = None
+        else:
+            parts[name] = True
+        if said:
+            said[-1] += f"  [{time.perf_counter() - t0:.1f} s]"
+        for line in said:
+            print(f"      {line}", flush=True)
         return value
 
     def needle():
@@ -734,7 +749,8 @@ def run(out: Path, *, skip_notebooks: bool = False, skip_bench: bool = False, be
             written = demo.run(out)
         (out / "phantom").mkdir(parents=True, exist_ok=True)
         (out / "phantom" / "log.txt").write_text(buf.getvalue())
-        plans = [f for f in written if Path(f).name.startswith("plan_")]
+        plans = sorted((f for f in written if Path(f).name.startswith("plan_")),
+                       key=lambda f: Path(f).suffix != ".txt")
         say(f"-> {out / 'phantom'}/ ({len(written)} files; the plan: "
             f"{Path(plans[0]).name if plans else 'log.txt'})")
         return written

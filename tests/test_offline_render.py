@@ -49,7 +49,9 @@ def rendered(tmp_path_factory):
     nbs.mkdir()
     nb = new_notebook(cells=[
         new_markdown_cell("# Offline fixture\n\nInline $a^2 + b^2 = c^2$ and displayed\n\n"
-                          "$$\\lambda = \\frac{c}{f}$$"),
+                          "$$\\lambda = \\frac{c}{f}$$\n\n"
+                          "$$ \\operatorname{Re}\\{g\\} = \\exp\\left(-\\frac{x'^2 + y'^2}{2\\sigma^2}\\right)"
+                          " \\tag{8} $$"),
         new_code_cell(WIDGET_CELL)],
         metadata={"kernelspec": {"name": "python3", "display_name": "Python 3", "language": "python"}})
     nbformat.write(nb, nbs / "01_offline.ipynb")
@@ -63,6 +65,7 @@ def test_html_loads_nothing_from_the_network(rendered):
     # no script, stylesheet or image from a URL (mermaid is imported only for mermaid diagrams)
     assert not re.search(r"""<(script|link|img)\b[^>]*(src|href)=["']?(https?:)?//""", text)
     assert 'src="mathjax/MathJax.js?config=' in text
+    assert 'webFont: "STIX-Web"' in text.split('src="mathjax/MathJax.js')[0]     # configured before it loads
     assert (rendered.parent / "mathjax" / "MathJax.js").is_file()
     assert (rendered.parent / "mathjax" / "config" / "TeX-AMS-MML_HTMLorMML-full.js").is_file()
     # the widget is a snapshot of its output, no widget manager and no saved state
@@ -110,7 +113,7 @@ def test_offline_in_headless_chromium(rendered, tmp_path):
               "--disable-background-networking", f"--user-data-dir={tmp_path / 'profile'}",
               # the network off: no host name resolves, no proxy answers
               "--host-resolver-rules=MAP * ~NOTFOUND", "--proxy-server=127.0.0.1:9",
-              "--allow-file-access-from-files"):
+              ):
         opts.add_argument(a)
     driver = webdriver.Chrome(service=Service(executable_path=driver_path), options=opts)
     try:
@@ -123,7 +126,7 @@ def test_offline_in_headless_chromium(rendered, tmp_path):
                 "if (!window.MathJax || !MathJax.Hub) return false;"
                 "const n = document.querySelectorAll('.MathJax, .MathJax_CHTML, .MathJax_SVG, "
                 ".MathJax_Display').length;"
-                "return n >= 2 && !document.getElementById('MathJax_Message')?.innerText.includes('Loading')"
+                "return n >= 3 && !document.getElementById('MathJax_Message')?.innerText.includes('Loading')"
                 " ? n : false;")
         n = WebDriverWait(driver, 30, poll_frequency=0.2).until(
             typeset, "MathJax did not typeset the equations (offline)")
@@ -131,6 +134,12 @@ def test_offline_in_headless_chromium(rendered, tmp_path):
             "return Array.from(document.querySelectorAll('.jp-RenderedMarkdown, .jp-MarkdownOutput'))"
             ".map(e => e.innerText).join('\\n');")
         assert "\\frac" not in md and "$$" not in md and "$a^2" not in md, md
+        assert "Math Processing Error" not in md, md
+        # the package ships the STIX-Web fonts only: MathJax must use them (with its default,
+        # TeX, primes vanish and stretchy delimiters fail)
+        font = driver.execute_script("const o = MathJax.OutputJax['HTML-CSS']; "
+                                     "return o ? [o.fontInUse, !!o.webFonts || o.allowWebFonts] : null;")
+        assert font and font[0] == "STIX-Web", font
         assert driver.execute_script("return document.querySelectorAll('.MathJax_Display').length") >= 1
         img = driver.execute_script(
             "const i = document.querySelector('.widget-snapshot img');"
