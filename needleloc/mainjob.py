@@ -614,7 +614,7 @@ def write_index(out: Path, res: dict) -> Path:
     h = ["<!DOCTYPE html>", '<html lang="en"><head><meta charset="utf-8">',
          "<title>needleloc main job: results</title>",
          "<style>body{font-family:sans-serif;margin:1.5em;max-width:1200px}"
-         "pre{background:#f6f6f6;padding:8px;overflow-x:auto;font-size:13px}"
+         "pre{background:#f6f6f6;padding:8px;white-space:pre-wrap;font-size:13px}"
          ".gallery{display:flex;flex-wrap:wrap;gap:6px}.gallery figure{margin:0;width:170px}"
          ".gallery img{width:170px;height:128px;object-fit:cover;border:1px solid #bbb}"
          ".gallery figcaption{font-size:11px;overflow:hidden;white-space:nowrap;text-overflow:ellipsis}"
