@@ -301,7 +301,7 @@ def test_real_needle_frames():
 # the realistic PyMUST sets (data/realistic, data/generate_realistic.py): guards at the level
 # measured when the last change was finished -- (found, within 5 deg, rejected) at least
 # (the dev sets' separation is in needleloc/data/score_model.json's meta, checked by test_nl_score)
-REALISTIC = {"linear_eval": (7, 6, 3), "convex_eval": (10, 9, 3), "artefacts_eval": (15, 14, 5)}
+REALISTIC = {"linear_eval": (13, 11, 5), "convex_eval": (21, 20, 6), "artefacts_eval": (15, 14, 5)}
 
 
 @pytest.mark.parametrize("name", sorted(REALISTIC))
