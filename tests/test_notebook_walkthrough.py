@@ -1,11 +1,13 @@
-"""Notebooks 3 and 4 run the algorithm in their cells, and a parameter changed in one cell changes
+"""Notebooks 3, 4 and 5 run the algorithm in their cells, and a parameter changed in one cell changes
 every later step.
 
 The cells tagged ``walkthrough`` are executed here in order, in one namespace,
 as a student who runs them top to bottom would; then again with one
 parameter cell edited (the threshold, the Gabor wavelength, the filter's
 orientation) -- the edit a student makes -- and the later results compared.
-The reference for the unchanged run is the library's :func:`needleloc.locate.locate`.
+The reference for the unchanged run is the library's :func:`needleloc.locate.locate`
+(notebook 5: ``locate`` with the previous axis as prior, and
+:class:`needleloc.kalman.KalmanTip` on the same measurements).
 """
 
 import json
@@ -22,6 +24,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 NB04 = ROOT / "notebooks" / "04_localization_step_by_step.ipynb"
 NB03 = ROOT / "notebooks" / "03_gabor_filter.ipynb"
+NB05 = ROOT / "notebooks" / "05_sequences_tracking.ipynb"
 
 # the library's stage functions and building blocks each walkthrough must call in its cells
 CALLS_04 = ("prepare(", "find_hypotheses(", "gabor_stage(", "fit_axis(", "refine_axis(", "estimate_tip(",
@@ -29,6 +32,8 @@ CALLS_04 = ("prepare(", "find_hypotheses(", "gabor_stage(", "fit_axis(", "refine
             "threshold.w_ratio(", "threshold.binarize(", "ransac.ransac_line(", "roi.roi_corners(",
             "tipmap.tip_probability(")
 CALLS_03 = ("gabor.gabor_kernel(", "gabor.gabor_filter(", "line_contrast(")
+CALLS_05 = ("load_sequence(", "locate(", "prior_axis=", "white_noise_accel_q(", "KalmanTip(", "kf.predict()",
+            "kf.update(z)", "np.linalg.solve(S, y)")
 
 
 def walkthrough_cells(path):
@@ -110,3 +115,80 @@ def test_walkthrough_03_calls_the_library_and_a_turn_changes_the_contrast():
     # Im{g} is odd: turned by 180 deg the response changes sign (the positive lobe changes side)
     scale = float(np.abs(base["ig"]).max())
     assert np.allclose(flipped["ig"], -base["ig"], atol=1e-4 * scale)
+
+
+# ------------------------------------------------------------------------------------------ notebook 5
+@pytest.fixture(scope="module")
+def default05():
+    return run(NB05)
+
+
+def test_walkthrough_05_calls_the_library_and_writes_the_filter_out():
+    text = "\n".join(walkthrough_cells(NB05))
+    assert not [c for c in CALLS_05 if c not in text]
+    # the predict and the update are written in the cells, not only called
+    for eq in ("x = F @ x", "P = F @ P @ F.T + Q", "y = z - H @ x", "S = H @ P @ H.T + R",
+               "K = P @ H.T @ np.linalg.inv(S)", "P = (np.eye(4) - K @ H) @ P"):
+        assert eq in text, eq
+
+
+def test_walkthrough_05_by_default_gives_the_library_s_answers(default05):
+    from needleloc.kalman import KalmanTip
+    from needleloc.locate import locate
+    from needleloc.track import DEFAULT_TRACKER, load_sequence
+
+    ns = default05
+    seq = load_sequence(ROOT / "data" / "sequence")
+    assert len(ns["frames"]) == 60 and ns["FPS"] == seq["fps"] and ns["PIXEL_MM"] == seq["pixel_mm"]
+    # the parameters are the tracker's defaults, in physical units
+    assert ns["ACCEL_STD_MM_S2"] == DEFAULT_TRACKER.accel_std_mm_s2
+    assert ns["MEAS_STD_MM"] == DEFAULT_TRACKER.measurement_noise_mm
+    assert ns["GATE_CHI2"] == DEFAULT_TRACKER.gate_chi2 and ns["GATE_MIN_MM"] == DEFAULT_TRACKER.gate_min_mm
+    # step 1 is locate with the previous measurement's axis as prior
+    prior, meas = None, []
+    for img in ns["frames"][:24]:
+        loc = locate(img, pixel_mm=ns["PIXEL_MM"], prior_axis=prior)
+        ok = bool(loc.tip is not None and loc.found)
+        meas.append(loc.tip * ns["PIXEL_MM"] if ok else None)
+        prior = loc.axis if ok else None
+    for a, b in zip(meas, ns["z_mm"][:24]):
+        assert (a is None) == (b is None) and (a is None or np.array_equal(a, b))
+    # the written-out loop is KalmanTip on the same measurements (checked independently here)
+    kf = KalmanTip(1.0 / ns["FPS"], ns["Q"], ns["R"], init_velocity_std=ns["V0_MM_S"],
+                   gate_chi2=ns["GATE_CHI2"], gate_min=ns["GATE_MIN_MM"])
+    for z, est, dec in zip(ns["z_mm"], ns["est_mm"], ns["decisions"]):
+        kf.predict()
+        used = kf.update(z)
+        assert (est is None) == (not kf.initialized)
+        if est is not None:
+            assert np.allclose(est, kf.position, atol=1e-9)
+        assert used == (dec in ("initialised", "accepted"))
+        assert (dec == "rejected") == bool(kf.gated)
+    assert ns["same_as_kalmantip"]
+    # coasting through the out-of-plane frames 22-25; the error against truth.json by hand
+    assert {22, 23, 24, 25} <= set(ns["coasting"])
+    d = [np.hypot(*(e - t * ns["PIXEL_MM"])) for e, t in zip(ns["est_mm"], seq["tips"])
+         if e is not None and np.isfinite(t).all()]
+    assert ns["err"]["rms_mm"] == pytest.approx(np.sqrt(np.mean(np.square(d))))
+    assert ns["err"]["rms_mm"] < 0.5 and not ns["rejected"]
+
+
+@pytest.mark.parametrize("edit", [
+    (r"^ACCEL_STD_MM_S2 = 100\.0", "ACCEL_STD_MM_S2 = 3.0"),
+    (r"^MEAS_STD_MM = 0\.3 ", "MEAS_STD_MM = 3.0 "),
+    (r"^GATE_MIN_MM = 1\.0", "GATE_MIN_MM = None"),
+    (r"^MIN_SCORE = 0\.5", "MIN_SCORE = 0.2"),
+], ids=["Q", "R", "gate", "score"])
+def test_walkthrough_05_one_edit_changes_the_track_and_its_error(default05, edit):
+    base = default05
+    edits = [edit]
+    if "GATE_MIN_MM" in edit[1]:
+        edits.append((r"^GATE_CHI2 = CHI2_2DOF\[0\.99\]", "GATE_CHI2 = 1.0"))
+    ns = run(NB05, edits)
+    name = edit[1].split(" = ")[0]
+    assert ns[name] != base[name]                                             # the edit was made
+    assert ns["same_as_kalmantip"]                                            # still the library's filter
+    assert ns["err"]["rms_mm"] != pytest.approx(base["err"]["rms_mm"], abs=1e-6)   # the final error moved
+    if name in ("ACCEL_STD_MM_S2", "GATE_MIN_MM"):
+        # a filter that trusts its model (or a tight gate without the mm floor) rejects the stop
+        assert ns["rejected"] and ns["err"]["rms_mm"] > 5 * base["err"]["rms_mm"]

@@ -225,12 +225,40 @@ def test_check_5_1_predict_step():
     assert not tr.check_5_1("abc").ok
 
 
-def test_check_5_2_multiple_choice():
-    assert tr.check_5_2("c").ok and tr.check_5_2(" (C) ").ok
-    for wrong, word in (("a", "adds no random"), ("b", "one frame ahead"), ("d", "LESS")):
-        c = tr.check_5_2(wrong)
-        assert not c.ok and word in c.message
-    assert not tr.check_5_2(None).ok and not tr.check_5_2("e").ok
+def test_check_5_1_predict_function_against_the_library():
+    assert tr.check_5_1(lambda x, P, F, Q: (F @ x, F @ P @ F.T + Q)).ok
+    assert len(tr.ex5_1_inputs()) == 5
+    c = tr.check_5_1(lambda x, P, F, Q: (F @ x, F @ P @ F.T))
+    assert not c.ok and "lacks Q" in c.message and "EX5_1" in c.message
+
+    def diagonal_formulas(x, P, F, Q):        # right for EX5_1 only
+        dt, p, q = F[0, 2], np.diag(P), np.diag(Q)
+        Pn = np.zeros((4, 4))
+        for i in (0, 1):
+            Pn[i, i] = p[i] + dt * dt * p[i + 2] + q[i]
+            Pn[i, i + 2] = Pn[i + 2, i] = dt * p[i + 2]
+            Pn[i + 2, i + 2] = p[i + 2] + q[i + 2]
+        return F @ x, Pn
+
+    c = tr.check_5_1(diagonal_formulas)
+    assert not c.ok and "not on input 1" in c.message and "diagonal" in c.message
+    c = tr.check_5_1(lambda x, P, F, Q: 1 / 0)
+    assert not c.ok and "ZeroDivisionError" in c.message
+    assert "pair" in tr.check_5_1(lambda x, P, F, Q: F @ x).message
+    assert "no answer" in tr.check_5_1(None).message
+
+
+def test_check_5_2_measures_q_with_the_tracker():
+    ref = tr.ex5_2_reference()
+    assert tr.EX5_2_Q == (100.0, 3.0)
+    assert 0.3 < ref[0] < 0.45 and ref[1] > ref[0] + 0.1        # a small Q lags
+    assert tr.check_5_2(ref).ok and tr.check_5_2(list(ref)).ok
+    assert "swapped" in tr.check_5_2(ref[::-1]).message
+    assert "px" in tr.check_5_2((ref[0] / 0.06, ref[1] / 0.06)).message
+    raw = [tr._ex5_2_run(q)["raw_rms_mm"] for q in tr.EX5_2_Q]
+    assert "raw" in tr.check_5_2(raw).message
+    assert not tr.check_5_2((0.1, 0.1)).ok and not tr.check_5_2(0.37).ok
+    assert "no answer" in tr.check_5_2(None).message
 
 
 def test_check_5_3_eigenvector_angle():

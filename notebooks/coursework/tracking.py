@@ -21,9 +21,13 @@ functions the tests call without a kernel:
 * the Q/R study (section 6.2.1): :func:`small_qr_study` (scaled down),
   :data:`FULL_QR_TABLE` (the full 50-run result), :func:`qr_pivot`,
   :func:`fig_qr_study`;
-* the exercises' checkers :func:`check_5_1` (one Kalman predict step),
-  :func:`check_5_2` (why a larger Q/R follows faster but noisier) and
-  :func:`check_5_3` (angle from a principal eigenvector).
+* the thin plotting helpers of the step-by-step cells of section 3.1 (the
+  notebook runs the tracker itself): :func:`show_measurements`,
+  :func:`show_track`, :func:`show_innovations`, and :func:`track_error_mm`;
+* the exercises' checkers :func:`check_5_1` (write the Kalman predict,
+  checked against :meth:`needleloc.kalman.KalmanTip.predict` on several
+  inputs), :func:`check_5_2` (measure what Q does with the library's tracker)
+  and :func:`check_5_3` (angle from a principal eigenvector).
 
 Coordinates as everywhere in needleloc: ``x`` = column (right), ``y`` = row
 (down), ``angle_deg = atan2(dy, dx) mod 180``. Simulation positions are in mm
@@ -49,7 +53,9 @@ __all__ = [
     "run_simulation", "simulation_errors", "FIG23_FRAMES", "fig23_snapshots", "fig24_error", "fig25_mesh", "draw_mesh_frame",
     "mesh_animation", "render_mesh_frame", "make_mesh_explorer", "small_qr_study",
     "FULL_QR_TABLE", "full_qr_frame", "qr_pivot", "fig_qr_study",
-    "EX5_1", "check_5_1", "EX5_2_CHOICES", "check_5_2", "EX5_3_COV", "check_5_3",
+    "show_measurements", "show_track", "show_innovations", "track_error_mm",
+    "EX5_1", "ex5_1_inputs", "check_5_1", "EX5_2_Q", "ex5_2_reference", "check_5_2",
+    "EX5_3_COV", "check_5_3",
 ]
 
 #: The 60-frame insertion sequence with its ground truth (``truth.json``).
@@ -922,6 +928,83 @@ def fig_qr_study(df):
     return fig
 
 
+# ============================================================================ the walkthrough's thin helpers
+# The step-by-step cells of section 3 run the tracker themselves (needleloc.locate.locate with the
+# previous axis as prior, the Kalman predict / update written out, the gate's decision); the
+# functions below only draw or score what a cell computed.
+_DECISION_STYLE = {"initialised": ("tab:green", "s"), "accepted": ("tab:blue", "o"),
+                   "rejected": ("tab:red", "x"), "coasting": ("tab:orange", "^"),
+                   "no estimate": ("0.6", ".")}
+
+
+def show_measurements(image, tips_px, found, *, title: str = ""):
+    """The last frame with every measured tip (px) over it: accepted (blue), not a measurement (grey)."""
+    fig = _figure(6.4, 4.8)
+    ax = fig.add_subplot()
+    ax.imshow(np.asarray(image), cmap="gray", vmin=0, vmax=255)
+    for tip, ok in zip(tips_px, found):
+        if tip is not None:
+            ax.plot(tip[0], tip[1], "o" if ok else ".", ms=4 if ok else 5,
+                    color="tab:blue" if ok else "0.7", mfc="none" if ok else None)
+    ax.set_title(title or "measured tips (blue: a measurement; grey: below the score)", fontsize=11)
+    ax.set_axis_off()
+    return fig
+
+
+def show_track(t_s, measured_mm, estimate_mm, truth_mm, decisions, *, title: str = ""):
+    """x and y of the tip (mm) against time: truth, measurements, the filter's estimate, decisions."""
+    fig = _figure(11.0, 4.0)
+    axs = fig.subplots(1, 2)
+    t = np.asarray(t_s, dtype=float)
+    for k, ax in enumerate(axs):
+        ax.plot(t, [p[k] if p is not None else np.nan for p in truth_mm], "-", color="m", lw=1.2,
+                label="truth")
+        for dec, (col, mk) in _DECISION_STYLE.items():
+            idx = [i for i, d in enumerate(decisions) if d == dec and measured_mm[i] is not None]
+            if idx:
+                ax.plot(t[idx], [measured_mm[i][k] for i in idx], mk, color=col, ms=4, label=dec)
+        ax.plot(t, [p[k] if p is not None else np.nan for p in estimate_mm], "-", color="k", lw=1,
+                label="Kalman estimate")
+        ax.set_xlabel("t (s)")
+        ax.set_ylabel(("x", "y")[k] + " (mm)")
+        ax.grid(alpha=0.3)
+    axs[0].legend(fontsize=7, loc="best")
+    fig.suptitle(title, fontsize=11)
+    return fig
+
+
+def show_innovations(t_s, innovation_mm, gate_mm, decisions, *, title: str = ""):
+    """|y| (mm) of every measurement against the gate radius of its frame (mm), log scale."""
+    fig = _figure(9.0, 3.2)
+    ax = fig.add_subplot()
+    t = np.asarray(t_s, dtype=float)
+    ax.plot(t, [g if g is not None else np.nan for g in gate_mm], "-", color="0.4", lw=1, label="gate radius")
+    for dec, (col, mk) in _DECISION_STYLE.items():
+        idx = [i for i, d in enumerate(decisions) if d == dec and innovation_mm[i] is not None]
+        if idx:
+            ax.plot(t[idx], [max(innovation_mm[i], 1e-3) for i in idx], mk, color=col, ms=5, label=dec)
+    ax.set_yscale("log")
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel("|innovation| (mm)")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=7, loc="best")
+    ax.set_title(title or "innovation of each measurement and the gate", fontsize=11)
+    return fig
+
+
+def track_error_mm(estimate_mm, truth_mm) -> dict:
+    """RMS distance (mm) of the estimates from the truth over the frames that have both.
+
+    ``estimate_mm`` and ``truth_mm``: one ``[x, y]`` (mm) or None per frame.
+    Returns ``rms_mm``, ``max_mm`` and ``n`` (frames counted).
+    """
+    d = [float(np.hypot(*(np.asarray(e) - np.asarray(t)))) for e, t in zip(estimate_mm, truth_mm)
+         if e is not None and t is not None]
+    if not d:
+        return dict(rms_mm=None, max_mm=None, n=0)
+    return dict(rms_mm=float(np.sqrt(np.mean(np.square(d)))), max_mm=max(d), n=len(d))
+
+
 # ============================================================================ exercises
 #: Exercise 1: one predict step of the constant-velocity filter (px, px/s, s).
 EX5_1 = dict(dt=0.1, x=[100.0, 50.0, 20.0, -10.0],
@@ -952,13 +1035,8 @@ def _as_array(v, shape):
     return a if a.shape == shape and np.all(np.isfinite(a)) else None
 
 
-def check_5_1(answer) -> Check:
-    """Exercise 1: one Kalman predict step by hand (:data:`EX5_1`).
-
-    ``answer = (x_pred, P_pred)``: the predicted state (4 numbers, px and
-    px/s) and covariance (4 x 4). The reference uses the element formulas
-    for a diagonal P and Q, not the package.
-    """
+def _check_pair(answer) -> Check:
+    """A predicted pair ``(x_pred, P_pred)`` for :data:`EX5_1` (the hand formulas, not the package)."""
     if not_answered(answer):
         return Check(False, "no answer yet: set answer_1 = (x_pred, P_pred), a 4-vector and a "
                      "4 x 4 matrix.")
@@ -1015,33 +1093,141 @@ def check_5_1(answer) -> Check:
 
 
 #: Exercise 2: multiple choice, why a larger q / r follows faster but noisier.
-EX5_2_CHOICES = {
-    "a": "A larger Q adds more random noise to the filtered state at every predict step.",
-    "b": "A larger Q/R makes the filter predict further ahead, so it is ahead of the needle.",
-    "c": "A larger Q/R says the constant-velocity model is less trustworthy relative to the "
-         "measurements, so the gain K is larger: each new measurement (and its noise) moves the "
-         "estimate more.",
-    "d": "A larger R makes the measurements count more, so the filter follows them closely.",
-}
-_EX5_2_WHY = {
-    "a": "Q is not noise added to the estimate: it is the covariance the filter assumes for the "
-         "model's error. It enters P and through P the gain; the filter itself adds no random "
-         "numbers.",
-    "b": "the prediction is always one frame ahead (F with dt), whatever Q is; Q changes how the "
-         "prediction and the measurement are weighted.",
-    "d": "the other way round: a larger R means the measurements are noisier, so they count "
-         "LESS (smaller gain) and the filter follows more slowly and smoothly.",
-}
+
+def ex5_1_inputs():
+    """The inputs ``(x, P, F, Q)`` a predict function is checked on: :data:`EX5_1`, then four more.
+
+    The extra ones have other frame intervals (1/30 s, 0.2 s, 0.05 s), a full
+    (not diagonal) P and the white-noise-acceleration Q of
+    :func:`needleloc.kalman.white_noise_accel_q` (mm and mm/s, as the tracker's).
+    """
+    from needleloc.kalman import white_noise_accel_q
+
+    def F_of(dt):
+        F = np.eye(4)
+        F[0, 2] = F[1, 3] = dt
+        return F
+
+    out = [(np.array(EX5_1["x"]), np.array(EX5_1["P"]), F_of(EX5_1["dt"]), np.array(EX5_1["Q"]))]
+    rng = np.random.default_rng(5)
+    for dt, accel in ((1 / 30, 100.0), (0.2, 15.0), (0.05, 300.0), (1 / 30, 20.0)):
+        A = rng.normal(size=(4, 4))
+        P = A @ A.T + np.diag([0.1, 0.1, 25.0, 25.0])          # symmetric positive definite
+        x = np.concatenate([rng.uniform(5, 30, 2), rng.normal(0, 15, 2)])
+        out.append((x, P, F_of(dt), white_noise_accel_q(dt, accel)))
+    return out
+
+
+def _library_predict(x, P, F, Q):
+    from needleloc.kalman import KalmanTip
+
+    kf = KalmanTip(float(F[0, 2]), Q, 1.0, x0=x, P0=P)
+    kf.predict()
+    return kf.x.copy(), kf.P.copy()
+
+
+def check_5_1(answer) -> Check:
+    """Exercise 1: write the Kalman predict step.
+
+    ``answer``: a function ``my_predict(x, P, F, Q) -> (x_pred, P_pred)``,
+    checked against :meth:`needleloc.kalman.KalmanTip.predict` on the inputs of
+    :func:`ex5_1_inputs` (:data:`EX5_1` first, whose usual slips are named);
+    or, as before, the pair ``(x_pred, P_pred)`` for :data:`EX5_1` alone.
+    """
+    if not_answered(answer):
+        return Check(False, "no answer yet: set answer_1 = my_predict, your function "
+                     "my_predict(x, P, F, Q) -> (x_pred, P_pred).")
+    if not callable(answer):
+        return _check_pair(answer)
+    inputs = ex5_1_inputs()
+    for k, (x, P, F, Q) in enumerate(inputs):
+        try:
+            got = answer(x.copy(), P.copy(), F.copy(), Q.copy())
+        except Exception as e:          # the student's code: report, do not raise
+            return Check(False, f"my_predict raised {type(e).__name__}: {e} (on input {k}, "
+                         f"dt = {F[0, 2]:.4g} s).")
+        if not isinstance(got, (tuple, list)) or len(got) != 2:
+            return Check(False, "my_predict must return a pair (x_pred, P_pred), got "
+                         f"{type(got).__name__}.")
+        if k == 0:
+            c = _check_pair(got)
+            if not c.ok:
+                return Check(False, f"on tr.EX5_1 (dt = {EX5_1['dt']} s): {c.message}")
+            continue
+        xg, Pg = _as_array(got[0], (4,)), _as_array(got[1], (4, 4))
+        if xg is None or Pg is None:
+            return Check(False, f"on input {k} my_predict returned no 4-vector and 4 x 4 matrix.")
+        xr, Pr = _library_predict(x, P, F, Q)
+        if not np.allclose(xg, xr, rtol=1e-9, atol=1e-9):
+            return Check(False, f"right on tr.EX5_1 but not on input {k} (dt = {F[0, 2]:.4g} s): "
+                         f"x_pred should be F x = {np.round(xr, 4).tolist()}. Use the F you are given.")
+        if not np.allclose(Pg, Pr, rtol=1e-9, atol=1e-9):
+            if np.allclose(np.diag(Pg), np.diag(F @ np.diag(np.diag(P)) @ F.T + Q)):
+                why = ("the formulas of a diagonal P: here P is full, so compute F @ P @ F.T + Q "
+                       "with the matrices.")
+            elif np.allclose(Pg, F @ P @ F.T):
+                why = "P_pred lacks Q."
+            else:
+                why = f"P_pred[0, 0] should be {Pr[0, 0]:.6g}, got {Pg[0, 0]:.6g}."
+            return Check(False, f"right on tr.EX5_1 but not on input {k} (dt = {F[0, 2]:.4g} s, "
+                         f"a full P): {why}")
+    return Check(True, f"my_predict gives KalmanTip.predict's x and P on all {len(inputs)} inputs "
+                 "(dt from 1/30 to 0.2 s, diagonal and full P). Put it in the filter cell of 3.3 "
+                 "in place of the two predict lines and run the cells below: the track is the same.")
+
+
+# ---------------------------------------------------------------------------- exercise 2
+#: Exercise 2: the tracker's acceleration std Q (mm/s^2): the default, then a small one.
+EX5_2_Q = (100.0, 3.0)
+
+
+@lru_cache(maxsize=4)
+def _ex5_2_run(q: float) -> dict:
+    from needleloc.io import read_image
+    from needleloc.track import TrackerSettings, load_sequence, track, track_errors
+
+    seq = load_sequence(SEQUENCE_DIR)
+    frames = [read_image(p) for p in seq["paths"]]
+    recs = track(frames, fps=seq["fps"], pixel_mm=seq["pixel_mm"], measure="difference",
+                 settings=TrackerSettings(accel_std_mm_s2=float(q)))
+    return track_errors(recs, seq["tips"], seq["pixel_mm"])
+
+
+def ex5_2_reference() -> tuple[float, float]:
+    """``filtered_rms_mm`` of ``track(..., measure="difference")`` on data/sequence for :data:`EX5_2_Q`."""
+    return tuple(_ex5_2_run(q)["filtered_rms_mm"] for q in EX5_2_Q)
 
 
 def check_5_2(answer) -> Check:
-    """Exercise 2: multiple choice (:data:`EX5_2_CHOICES`), answer a letter."""
-    right = ("K = P H' (H P H' + R)^-1 grows with P, and P grows with Q: the "
-             "steady-state gain depends on Q/R only. A large gain follows a change of "
-             "motion within a few frames but passes the measurement noise through; a "
-             "small one averages the noise away but lags (the stop at the end of the "
-             "insertion).")
-    return check_choice(answer, "c", _EX5_2_WHY, right, name="answer_2")
+    """Exercise 2: measure the effect of Q on the library's tracker (a pair of RMS errors, mm)."""
+    if not_answered(answer):
+        return Check(False, "no answer yet: set answer_2 = (rms_default, rms_small_q), the "
+                     "filtered RMS tip errors in mm.")
+    try:
+        a = np.asarray(answer, dtype=float)
+    except (TypeError, ValueError):
+        return Check(False, f"answer_2 must be two numbers (mm), got {answer!r}.")
+    if a.shape != (2,) or not np.all(np.isfinite(a)):
+        return Check(False, "answer_2 must be a pair of finite numbers (rms_default, rms_small_q), mm.")
+    ref = np.array(ex5_2_reference())
+    raw = np.array([_ex5_2_run(q)["raw_rms_mm"] for q in EX5_2_Q])
+    if np.allclose(a, ref, rtol=0.01, atol=1e-3):
+        return Check(True, f"{ref[0]:.3f} mm with q = {EX5_2_Q[0]:g} mm/s^2, {ref[1]:.3f} mm with "
+                     f"q = {EX5_2_Q[1]:g}: with a small Q the filter trusts the constant-velocity "
+                     "model and lags at the stop and the withdrawal (frames 40 and 48), and it "
+                     "coasts through the out-of-plane frames on a velocity it is slow to learn.")
+    if np.allclose(a, ref[::-1], rtol=0.01, atol=1e-3):
+        return Check(False, "the pair is swapped: (rms_default, rms_small_q), the default "
+                     f"q = {EX5_2_Q[0]:g} first.")
+    if np.allclose(a, ref / 0.06, rtol=0.01):
+        return Check(False, "these are px: take filtered_rms_mm (or multiply by 0.06 mm/px).")
+    if np.allclose(a, raw, rtol=0.01, atol=1e-3):
+        return Check(False, "these are the raw measurements' RMS (raw_rms_mm), the same for "
+                     "both: Q only changes the filter. Take filtered_rms_mm.")
+    return Check(False, f"expected about ({ref[0]:.3f}, {ref[1]:.3f}) mm: run track(frames, "
+                 "fps=..., pixel_mm=..., measure='difference', settings=TrackerSettings("
+                 "accel_std_mm_s2=q)) and track_errors(records, seq['tips'], seq['pixel_mm'])"
+                 "['filtered_rms_mm'] for each q.")
 
 
 #: Exercise 3: covariance (px^2) of the white pixels of a frame difference, image coordinates
