@@ -1,4 +1,4 @@
-"""Notebooks 3, 4 and 5 run the algorithm in their cells, and a parameter changed in one cell changes
+"""Notebooks 3, 4, 5 and 6 run the algorithm in their cells, and a parameter changed in one cell changes
 every later step.
 
 The cells tagged ``walkthrough`` are executed here in order, in one namespace,
@@ -25,6 +25,7 @@ ROOT = Path(__file__).resolve().parents[1]
 NB04 = ROOT / "notebooks" / "04_localization_step_by_step.ipynb"
 NB03 = ROOT / "notebooks" / "03_gabor_filter.ipynb"
 NB05 = ROOT / "notebooks" / "05_sequences_tracking.ipynb"
+NB06 = ROOT / "notebooks" / "06_real_time.ipynb"
 
 # the library's stage functions and building blocks each walkthrough must call in its cells
 CALLS_04 = ("prepare(", "find_hypotheses(", "gabor_stage(", "fit_axis(", "refine_axis(", "estimate_tip(",
@@ -34,6 +35,8 @@ CALLS_04 = ("prepare(", "find_hypotheses(", "gabor_stage(", "fit_axis(", "refine
 CALLS_03 = ("gabor.gabor_kernel(", "gabor.gabor_filter(", "line_contrast(")
 CALLS_05 = ("load_sequence(", "locate(", "prior_axis=", "white_noise_accel_q(", "KalmanTip(", "kf.predict()",
             "kf.update(z)", "np.linalg.solve(S, y)")
+CALLS_06 = ("localizer_stages(", "run_sequential(", "pack_bins(", "bin_times(", "table3_stages_ms(",
+            "benchmark(", "LocalizerStages(")
 
 
 def walkthrough_cells(path):
@@ -192,3 +195,50 @@ def test_walkthrough_05_one_edit_changes_the_track_and_its_error(default05, edit
     if name in ("ACCEL_STD_MM_S2", "GATE_MIN_MM"):
         # a filter that trusts its model (or a tight gate without the mm floor) rejects the stop
         assert ns["rejected"] and ns["err"]["rms_mm"] > 5 * base["err"]["rms_mm"]
+
+
+# ------------------------------------------------------------------------------------------ notebook 6
+# fewer frames and one repeat: the test checks the steps, not the timings
+SHORT_06 = [(r"^N_FRAMES = 30", "N_FRAMES = 6"), (r"^REPEATS = 3", "REPEATS = 1")]
+
+
+@pytest.fixture(scope="module")
+def default06():
+    return run(NB06, SHORT_06)
+
+
+def test_walkthrough_06_calls_the_library_in_its_cells():
+    text = "\n".join(walkthrough_cells(NB06))
+    assert not [c for c in CALLS_06 if c not in text]
+    assert re.search(r"^BINS = 2 ", text, flags=re.M) and re.search(r"^N_FRAMES = 30 ", text, flags=re.M)
+
+
+def test_walkthrough_06_steps_give_the_library_s_answers(default06):
+    from needleloc.locate import STAGE_NAMES, locate
+    from needleloc.pipeline import bin_times, pack_bins
+    from needleloc.reference import table3_stages_ms
+
+    ns = default06
+    assert len(ns["frames"]) == 6 and list(ns["stage_ms"]) == list(STAGE_NAMES)
+    # every frame run stage by stage gives locate's answer
+    for r, img in zip(ns["results"], ns["frames"]):
+        ref = locate(img, pixel_mm=ns["PIXEL_MM"])
+        assert r.ctx["result"].found == ref.found and np.array_equal(r.ctx["result"].tip, ref.tip)
+    assert ns["total_ms"] == pytest.approx(sum(ns["stage_ms"].values()))
+    times = [ns["stage_ms"][n] for n in STAGE_NAMES]
+    assert ns["bins"] == pack_bins(times, 2) and ns["bin_ms"] == bin_times(times, ns["bins"])
+    assert ns["ideal_speedup"] == pytest.approx(sum(times) / max(ns["bin_ms"]))
+    t3 = [m for m, _ in table3_stages_ms().values()]
+    assert ns["t3_bins"] == bin_times(t3, pack_bins(t3, 2))
+    # the bench ran the cell's bins, and the pipelines gave the sequential answers
+    assert ns["bench"].bins == ns["bins"] and ns["result"]["results_identical"]
+    assert set(ns["timing"]["runs"]) == {"sequential", "pipeline (threads)", "pipeline (processes)"}
+
+
+def test_walkthrough_06_more_bins_change_the_packing_and_the_bench(default06):
+    base = default06
+    ns = run(NB06, SHORT_06 + [(r"^BINS = 2 ", "BINS = 3 ")])
+    assert ns["BINS"] == 3 and len(ns["bins"]) == 3 and len(ns["bench"].bins) == 3
+    assert max(ns["bin_ms"]) < max(base["bin_ms"]) + 1.0     # stage times re-measured: a margin
+    assert ns["t3_bins"] != base["t3_bins"] and len(ns["t3_bins"]) == 3
+    assert ns["result"]["ideal_speedup"] != base["result"]["ideal_speedup"]

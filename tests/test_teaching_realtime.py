@@ -405,16 +405,52 @@ def test_check_6_1_two_bins():
     assert not rt.check_6_1(None).ok and not rt.check_6_1("x").ok
 
 
-def test_check_6_2_the_56_percent():
-    assert rt.check_6_2((56.25, 75.0)).ok and rt.check_6_2([56.0, 75]).ok  # 1 - 1.75/4, 1 - 1/4
-    for wrong, word in (((75, 56.25), "swapped"), ((62.1, 75), "MEASURED"),
-                        ((43.75, 75), "remains"), ((56.25, 25), "remains"),
-                        ((56.25, 400), "speed-up"), ((0.5625, 75), "fraction"),
-                        ((56.25, 56.25), "no filling")):
-        c = rt.check_6_2(wrong)
-        assert not c.ok and word in c.message, (wrong, c.message)
-    assert not rt.check_6_2(None).ok and not rt.check_6_2(56.25).ok
-    assert not rt.check_6_2(("a", "b")).ok
+def test_check_6_1_split_function_against_pack_bins():
+    def best(t):
+        return min(max(sum(t[:c]), sum(t[c:])) for c in range(1, len(t)))
+
+    assert rt.check_6_1(best).ok
+    assert len(rt.ex6_1_inputs()) == 5
+    c = rt.check_6_1(lambda t: sum(t) / 2)
+    assert not c.ok and "EX6_1_TIMES" in c.message and "T/2" in c.message
+
+    def right_for_ex1_only(t):
+        return 16.0 if list(t) == list(rt.EX6_1_TIMES) else sum(t)
+
+    c = rt.check_6_1(right_for_ex1_only)
+    assert not c.ok and "not on input 1" in c.message
+    c = rt.check_6_1(lambda t: [t[:3], t[3:]])
+    assert not c.ok and "not the bins" in c.message
+    c = rt.check_6_1(lambda t: 1 / 0)
+    assert not c.ok and "ZeroDivisionError" in c.message
+
+
+@pytest.fixture(scope="module")
+def bench3():
+    from needleloc.pipeline import LocalizerStages, benchmark
+
+    frames = rt.sample_frames(n=4)
+    return benchmark(frames, stages=LocalizerStages(0.06), bins=3, repeat=1,
+                     backends=("process", "thread"), ceiling=False)
+
+
+def test_check_6_2_reads_the_bench(bench3):
+    d = bench3.to_dict()
+    sp, st = d["speedup"], d["speedup_threads"]
+    c = rt.check_6_2((bench3, sp, st))
+    assert c.ok and "processes" in c.message and "3 bins" in c.message
+    if abs(sp - st) > 1e-6:
+        assert "swapped" in rt.check_6_2((bench3, st, sp)).message
+    assert "ideal" in rt.check_6_2((bench3, d["ideal_speedup"], st)).message
+    assert "ms per frame" in rt.check_6_2((bench3, d["pipelined_ms"], st)).message
+    assert "read them" in rt.check_6_2((bench3, sp + 1.0, st)).message
+    assert "no answer" in rt.check_6_2(None).message
+    assert not rt.check_6_2((sp, st)).ok and not rt.check_6_2(("bench", sp, st)).ok
+
+
+def test_ex6_3_options_are_of_similar_length():
+    n = [len(v) for v in rt.EX6_3_CHOICES.values()]
+    assert max(n) <= 1.15 * min(n)
 
 
 def test_check_6_3_gil():

@@ -14,8 +14,12 @@ as plain functions the tests can call without a kernel:
   :func:`ideal_speedups`;
 * sequential against pipelined runs on this machine (Fig. 28):
   :func:`time_runs`, :func:`runs_table`, :func:`fig28_histogram`;
-* the exercises' checkers :func:`check_6_1` (best 2-bin split),
-  :func:`check_6_2` (the source's 56 % against the steady state) and
+* the thin helpers of the step-by-step cells (the notebook times the stages
+  and runs the bench itself): :func:`show_stage_times` and
+  :func:`timing_from_bench`;
+* the exercises' checkers :func:`check_6_1` (write the best 2-bin split,
+  checked against :func:`needleloc.pipeline.pack_bins` on several inputs),
+  :func:`check_6_2` (measure threads against processes with the bench) and
   :func:`check_6_3` (why threads do not help: the GIL).
 
 Nothing here asserts a timing: the tests check the schedules, the packing and
@@ -38,7 +42,8 @@ __all__ = [
     "DATA", "SOURCE", "STAGE_TABLE3_ROWS", "SOURCE_BINS", "table3_frame", "sample_frames", "measure_stages",
     "sequential_schedule", "pipeline_schedule", "makespan_ms", "fig26_gantt", "render_gantt",
     "make_gantt_explorer", "ideal_speedups", "time_runs", "runs_table", "fig28_histogram",
-    "EX6_1_TIMES", "check_6_1", "check_6_2", "EX6_3_CHOICES", "check_6_3",
+    "show_stage_times", "timing_from_bench",
+    "EX6_1_TIMES", "ex6_1_inputs", "check_6_1", "EX6_2_BINS", "check_6_2", "EX6_3_CHOICES", "check_6_3",
 ]
 
 
@@ -498,15 +503,7 @@ def time_runs(frames, *, k: int = 2, repeats: int = 3, pixel_mm: float = 0.06,
             raise ValueError("backends must be 'thread' and/or 'process'")
     res = benchmark(frames, stages=LocalizerStages(pixel_mm), bins=int(k), repeat=int(repeats),
                     backends=tuple(backends), ceiling=bool(ceiling) and "process" in backends)
-    names = list(res.stage_names)
-    runs = {"sequential": res.runs["sequential"]}
-    for b, lab in (("thread", "pipeline (threads)"), ("process", "pipeline (processes)")):
-        if b in backends:
-            runs[lab] = res.runs[lab]
-    bt = list(res.bin_ms)
-    return dict(bins=[[names[i] for i in b] for b in res.bins], bin_ms=bt,
-                ideal_speedup=float(sum(bt) / max(bt)), runs=runs, identical=bool(res.identical),
-                ceiling_ms=list(res.ceiling_ms), result=res)
+    return timing_from_bench(res)
 
 
 def runs_table(timing: dict):
@@ -576,6 +573,36 @@ def fig28_histogram(timing: dict):
     return fig
 
 
+# ============================================================================ the walkthrough's thin helpers
+def show_stage_times(stage_ms: dict, *, title: str = ""):
+    """Bar chart of the stage means measured in a cell (ms), beside the source's Table 3 total."""
+    fig = _figure(9, 3.4)
+    ax = fig.subplots()
+    names, ms = list(stage_ms), [float(stage_ms[n]) for n in stage_ms]
+    ax.bar(names, ms, color="tab:blue")
+    for i, v in enumerate(ms):
+        ax.text(i, v, f"{v:.2f}", ha="center", va="bottom", fontsize=9)
+    ax.set_ylabel("mean time per frame (ms)")
+    ax.set_title(title or f"this machine: {sum(ms):.2f} ms per frame in all "
+                 f"(the source's Table 3: {SOURCE['frame_sequential_ms']:.2f} ms)", fontsize=11)
+    ax.grid(alpha=0.3, axis="y")
+    return fig
+
+
+def timing_from_bench(res) -> dict:
+    """The dict of :func:`time_runs` (for :func:`runs_table`, :func:`fig28_histogram`) from a
+    :class:`needleloc.pipeline.BenchResult` a cell measured."""
+    names = list(res.stage_names)
+    runs = {"sequential": res.runs["sequential"]}
+    for lab in ("pipeline (threads)", "pipeline (processes)"):
+        if res.runs.get(lab):
+            runs[lab] = res.runs[lab]
+    bt = list(res.bin_ms)
+    return dict(bins=[[names[i] for i in b] for b in res.bins], bin_ms=bt,
+                ideal_speedup=float(sum(bt) / max(bt)), runs=runs, identical=bool(res.identical),
+                ceiling_ms=list(res.ceiling_ms), result=res)
+
+
 # ============================================================================ exercises
 #: Exercise 1: stage times (ms), in processing order.
 EX6_1_TIMES = (2.0, 9.0, 1.0, 8.0, 3.0, 5.0)
@@ -587,11 +614,53 @@ def _ex6_1_cuts():
     return {c: max(sum(t[:c]), sum(t[c:])) for c in range(1, len(t))}
 
 
-def check_6_1(answer) -> Check:
-    """Exercise 1: the largest bin (ms) of the best split of :data:`EX6_1_TIMES` into 2 bins.
+def ex6_1_inputs():
+    """The stage-time lists a 2-bin split function is checked on: :data:`EX6_1_TIMES`, then four more
+    (the source's Table 3 stages, a dominant last stage, two stages, equal stages)."""
+    from needleloc.reference import table3_stages_ms
 
-    Reference: brute force over the 5 cut points (not :func:`pack_bins`).
+    return [tuple(EX6_1_TIMES), tuple(m for m, _ in table3_stages_ms().values()),
+            (1.0, 2.0, 3.0, 20.0), (4.0, 7.0), (3.0,) * 7]
+
+
+def _check_split_function(fn) -> Check:
+    from needleloc.pipeline import bin_times, pack_bins
+
+    inputs = ex6_1_inputs()
+    for k, t in enumerate(inputs):
+        try:
+            got = fn(list(t))
+        except Exception as e:          # the student's code: report, do not raise
+            return Check(False, f"my_split_2 raised {type(e).__name__}: {e} (on input {k}, {list(t)}).")
+        if k == 0:
+            c = check_6_1(got)
+            if not c.ok:
+                return Check(False, f"on EX6_1_TIMES: {c.message}")
+            continue
+        ref = max(bin_times(t, pack_bins(t, 2)))
+        try:
+            a = float(got)
+        except (TypeError, ValueError):
+            return Check(False, f"my_split_2 must return a number (ms), got {got!r} on input {k}.")
+        if abs(a - ref) > 1e-9 + 1e-9 * ref:
+            return Check(False, f"right on EX6_1_TIMES but not on input {k}, {[round(v, 2) for v in t]}: "
+                         f"the best split's slower bin is {ref:.6g} ms, got {a:.6g}. Try every cut "
+                         "point 1..n-1 (both bins non-empty) and keep the smallest maximum.")
+    return Check(True, f"my_split_2 gives pack_bins's slower bin on all {len(inputs)} inputs, the "
+                 "source's Table 3 among them. pack_bins does the same for any k by dynamic "
+                 "programming instead of trying every combination of cuts.")
+
+
+def check_6_1(answer) -> Check:
+    """Exercise 1: the best split of ordered stage times into 2 contiguous bins.
+
+    ``answer``: a function ``my_split_2(times) -> slower bin (ms)``, checked
+    against :func:`needleloc.pipeline.pack_bins` on :func:`ex6_1_inputs`; or a
+    number, the slower bin (ms) for :data:`EX6_1_TIMES` (reference: brute
+    force over the 5 cut points, not :func:`pack_bins`).
     """
+    if callable(answer):
+        return _check_split_function(answer)
     cuts = _ex6_1_cuts()
     best = min(cuts.values())
     total = float(sum(EX6_1_TIMES))
@@ -628,77 +697,73 @@ def check_6_1(answer) -> Check:
                  "consecutive stages.")
 
 
+#: Exercise 2: the number of bins of the bench the student runs.
+EX6_2_BINS = 3
+
+
 def check_6_2(answer) -> Check:
-    """Exercise 2: ``(cut_first_4_frames_percent, cut_steady_state_percent)`` for 4 perfect bins.
+    """Exercise 2: measure threads against processes with :func:`needleloc.pipeline.benchmark`.
 
-    Reference: 4 frames take ``(4 + 4 - 1) T / 4 = 1.75 T`` instead of ``4 T``
-    (56.25 % less, the source's "56 %"); in the steady state one frame
-    leaves every ``T / 4`` (75 % less). Errata E11.
+    ``answer = (bench, speedup_processes, speedup_threads)``: the
+    :class:`~needleloc.pipeline.BenchResult` of a run with both backends and
+    the two speed-ups read from ``bench.to_dict()`` (``"speedup"`` and
+    ``"speedup_threads"``). Timings vary from run to run: the checker checks
+    the reading, and comments on what was measured.
     """
-    k = 4
-    first = 100.0 * (1 - (k + k - 1) / k / k)       # 1.75 T / 4 T
-    steady = 100.0 * (1 - 1.0 / k)
+    from needleloc.pipeline import BenchResult
+
     if not_answered(answer):
-        return Check(False, "no answer yet: set answer_2 = (cut for the first 4 frames in %, "
-                     "cut per frame in the steady state in %).")
-    if not isinstance(answer, (tuple, list)) or len(answer) != 2:
-        return Check(False, "answer_2 must be a pair of percentages (first 4 frames, steady "
-                     "state).")
+        return Check(False, "no answer yet: set answer_2 = (bench, speedup_processes, "
+                     "speedup_threads).")
+    if not isinstance(answer, (tuple, list)) or len(answer) != 3 or not isinstance(answer[0], BenchResult):
+        return Check(False, "answer_2 must be (bench, speedup_processes, speedup_threads), bench the "
+                     "result of benchmark(...).")
+    bench = answer[0]
+    if len(bench.bins) != EX6_2_BINS:
+        return Check(False, f"this bench ran {len(bench.bins)} bins: the exercise asks for bins={EX6_2_BINS}.")
+    d = bench.to_dict()
+    if "speedup_threads" not in d:
+        return Check(False, "the bench must run both pipelines: backends=(\"process\", \"thread\") "
+                     "(the process one first).")
     try:
-        a, b = float(answer[0]), float(answer[1])
+        sp, st = float(answer[1]), float(answer[2])
     except (TypeError, ValueError):
-        return Check(False, f"both values must be numbers (percent), got {answer!r}.")
-    if not (math.isfinite(a) and math.isfinite(b)):
-        return Check(False, "both values must be finite numbers (percent).")
-    msgs = []
-    s_seq, s_packed = SOURCE["frame_sequential_ms"], SOURCE["frame_bin_packed_ms"]
-    measured_cut = 100.0 * (1.0 - s_packed / s_seq)
-    ok_a = abs(a - first) <= 0.3
-    ok_b = abs(b - steady) <= 0.3
-    if abs(a - steady) <= 0.3 and abs(b - first) <= 0.3:
-        return Check(False, "the two are swapped: the first 4 frames include the pipeline "
-                     "filling (1.75 T), the steady state does not (T/4 per frame).")
-    if not ok_a:
-        if abs(a - measured_cut) <= 0.6:
-            msgs.append(f"{a:g} % is the source's MEASURED cut ({s_seq:.2f} -> {s_packed:.2f} ms), not the "
-                        "schedule's 1.75 T against 4 T.")
-        elif abs(a - 43.75) <= 0.3:
-            msgs.append("43.75 % is what remains (1.75 T / 4 T), not the cut.")
-        elif 0 < a < 1:
-            msgs.append("the first value looks like a fraction: give percent.")
-        else:
-            msgs.append("first 4 frames: bin 1 of frame 4 starts at 3T/4 and frame 4 ends at "
-                        "3T/4 + T = 1.75 T; compare with 4 T sequential.")
-    if not ok_b:
-        if abs(b - 25.0) <= 0.3:
-            msgs.append("25 % is what remains per frame (T/4 of T), not the cut.")
-        elif abs(b - 400.0) <= 1 or abs(b - 300.0) <= 1:
-            msgs.append(f"{b:g} is the speed-up (4x) in another form: the question asks for the "
-                        "cut in time, in percent.")
-        elif abs(b - first) <= 0.3:
-            msgs.append("the steady state has no filling: once the pipeline is full one frame "
-                        "leaves every T/4.")
-        elif 0 < b < 1:
-            msgs.append("the second value looks like a fraction: give percent.")
-        else:
-            msgs.append("steady state: one result every T/4 against every T.")
-    if msgs:
-        return Check(False, " ".join(msgs))
-    return Check(True, f"{first:.2f} % for the first 4 frames (the source's 56 %) and "
-                 f"{steady:.0f} % per frame once the pipeline is full, i.e. a speed-up of 4. "
-                 "Both are best cases: equal bins and at least 4 free cores; the source measured "
-                 f"{s_seq:.2f} -> {s_packed:.2f} ms, a {measured_cut:.0f} % cut ({s_seq / s_packed:.1f}x).")
+        return Check(False, "the two speed-ups must be numbers.")
+    if not (math.isfinite(sp) and math.isfinite(st)):
+        return Check(False, "the two speed-ups must be finite numbers.")
+    rp, rt_ = d["speedup"], d["speedup_threads"]
+
+    def same(a, b):
+        return abs(a - b) <= 1e-6 * max(1.0, abs(b))
+
+    if same(sp, rt_) and same(st, rp) and not same(rp, rt_):
+        return Check(False, "the pair is swapped: the processes' speed-up (\"speedup\") first, "
+                     "then the threads' (\"speedup_threads\").")
+    if same(sp, d["ideal_speedup"]) or same(st, d["ideal_speedup"]):
+        return Check(False, "ideal_speedup is T / max bin, what perfect workers would give; the "
+                     "measured ones are \"speedup\" (processes) and \"speedup_threads\".")
+    if same(sp, d["pipelined_ms"]) or same(st, d.get("pipelined_threads_ms", math.nan)):
+        return Check(False, "those are ms per frame: the speed-ups are sequential / pipelined "
+                     "(\"speedup\", \"speedup_threads\").")
+    if not (same(sp, rp) and same(st, rt_)):
+        return Check(False, f"this bench measured {rp:.3f} (processes) and {rt_:.3f} (threads): "
+                     "read them from bench.to_dict()[\"speedup\"] and [\"speedup_threads\"].")
+    if not d["results_identical"]:
+        return Check(False, "the pipelines did not give the sequential answers: run it again.")
+    note = ("processes gained more than threads, as expected: the threads share the interpreter "
+            "lock (exercise 3)." if rp > rt_ else
+            "this time threads did as well as processes: on a busy shared machine the difference "
+            "can vanish; run it again with repeat=3 and compare within a repeat.")
+    return Check(True, f"{len(bench.bins)} bins of {', '.join(f'{v:.1f}' for v in bench.bin_ms)} ms "
+                 f"(ideal speed-up {d['ideal_speedup']:.2f}): processes {rp:.2f} x, threads "
+                 f"{rt_:.2f} x the sequential run; {note}")
 
 
-#: Exercise 3: multiple choice, why one thread per bin gains little and one process per bin more.
 EX6_3_CHOICES = {
-    "a": "Linux runs all threads of a process on a single core.",
-    "b": "The threads share CPython's global interpreter lock: only the time spent inside "
-         "OpenCV and large numpy calls (which release it) overlaps, and a good part of a "
-         "localizer frame is Python code.",
-    "c": "Handing a frame from one thread's queue to the next costs more than the stages "
-         "themselves.",
-    "d": "The two bins are badly balanced, so one thread is idle most of the time.",
+    "a": "Linux runs all the threads of one process on a single core, one after the other.",
+    "b": "The threads share the interpreter lock: only OpenCV and large numpy calls overlap.",
+    "c": "Handing a frame from one thread's queue to the next costs more than the stages do.",
+    "d": "The two bins are badly balanced, so one of the two threads is idle most of the time.",
 }
 _EX6_3_WHY = {
     "a": "threads of one process do run on several cores (OpenCV's own worker threads do); "
