@@ -8,8 +8,9 @@ import pytest
 from matplotlib import font_manager
 
 ROOT = Path(__file__).resolve().parent.parent
-# the helper modules of notebooks 01-04 and 07 (realtime/tracking are changed on another branch)
+# every module of the notebooks' helper package
 MODULES = ["notebooks/coursework/evaluation.py", "notebooks/coursework/gabor.py",
+           "notebooks/coursework/tracking.py", "notebooks/coursework/realtime.py",
            "notebooks/coursework/localization.py", "notebooks/coursework/walkthrough.py",
            "notebooks/coursework/checks.py", "notebooks/coursework/widgets.py",
            "notebooks/coursework/acoustics.py", "notebooks/coursework/phantoms.py"]

@@ -360,15 +360,15 @@ def fig26_gantt(bin_ms=(0.25, 0.25, 0.25, 0.25), n_frames: int = 4, *, unit: str
     _gantt(a0, seq.assign(row=0), by="row", unit=u, unit_name=uname, n_rows=1, labels=labels)
     a0.set_yticks([0], ["thread 1"])
     a0.set_title(f"(a) sequential: {n_frames} frames in {makespan_ms(seq) / u:.3g} {uname}",
-                 fontsize=9)
+                 fontsize=11)
     _gantt(a1, pipe, by="bin", unit=u, unit_name=uname)
     a1.set_yticks(range(t.size), labels)
     cut = 100 * (1 - makespan_ms(pipe) / makespan_ms(seq))
     core_txt = "" if cores is None else f", {cores} core(s)"
     a1.set_title(f"(b) bin packing ({t.size} bins{core_txt}): {n_frames} frames in "
-                 f"{makespan_ms(pipe) / u:.3g} {uname} ({cut:.1f} % less)", fontsize=9)
+                 f"{makespan_ms(pipe) / u:.3g} {uname} ({cut:.1f} % less)", fontsize=11)
     fig.suptitle("Reproduces Fig. 26 of the source: sequential and bin-packing schedules",
-                 fontsize=10)
+                 fontsize=11)
     return fig
 
 
@@ -401,7 +401,7 @@ def render_gantt(k: int = 4, n_frames: int = 4, cores: int = 4, stage_ms=None):
     groups = ["+".join(names[i] for i in b) for b in bins]
     fig.suptitle(f"{len(bt)} bins of {', '.join(f'{v:.2f}' for v in bt)} ms; steady state one "
                  f"frame every {steady:.2f} ms: speed-up {t.sum() / steady:.2f} "
-                 f"(ideal T/max bin = {t.sum() / max(bt):.2f})", fontsize=9)
+                 f"(ideal T/max bin = {t.sum() / max(bt):.2f})", fontsize=11)
     fig.axes[1].set_yticks(range(len(bt)), [g if len(g) < 28 else g[:25] + "..." for g in groups],
                            fontsize=7)
     return fig
@@ -569,7 +569,7 @@ def fig28_histogram(timing: dict):
               f"{SOURCE['frame_bin_packed_ms']:.2f} +- {SOURCE['frame_bin_packed_std_ms']:.2f} ms, 4 bins)",
               title_fontsize=8)
     fig.suptitle("Reproduces Fig. 28 of the source (on this machine): processing time of the "
-                 "sequential and the bin-packing methods", fontsize=10)
+                 "sequential and the bin-packing methods", fontsize=11)
     return fig
 
 

@@ -137,11 +137,11 @@ def fig_sequence_frames(frames=(0, 15, 24, 39, 47, 59)):
         tip = seq["tips"][k]
         if np.all(np.isfinite(tip)):
             ax.plot(*tip, "+", color="lime", ms=10, mew=1.5)
-        ax.set_title(f"#{k}, {k / seq['fps']:.2f} s\n{seq['frames'][k]['phase']}", fontsize=8)
+        ax.set_title(f"#{k}, {k / seq['fps']:.2f} s\n{seq['frames'][k]['phase']}", fontsize=11)
         ax.set_xticks([])
         ax.set_yticks([])
     fig.suptitle("The sample sequence data/sequence (PyMUST, 30 fps, 0.06 mm/px); true tip '+'",
-                 fontsize=10)
+                 fontsize=11)
     return fig
 
 
@@ -262,7 +262,7 @@ def render_difference(k: int = 30, part: str = "positive"):
              f"{len(res.pairs)} pair(s) used")
     else:
         t = f"no angle: {res.reason}"
-    a1.set_title(f"accumulated binary ({part} part)", fontsize=9)
+    a1.set_title(f"accumulated binary ({part} part)", fontsize=11)
     for ax in (a0, a1):
         ax.set_xticks([])
         ax.set_yticks([])
@@ -426,7 +426,7 @@ def fig22_tracking(step: int = 6, measure: str = "difference"):
     a0.plot(f[:, 0], f[:, 1], "o", mfc="none", color="tab:red", ms=7, label="Kalman")
     a0.legend(loc="lower left", fontsize=8)
     a0.set_title(f"frames {idx[0]}..{idx[-1]} every {step} (dt = {1 / t['fps']:.3g} s), "
-                 f"shown on frame {idx[-1]}", fontsize=9)
+                 f"shown on frame {idx[-1]}", fontsize=11)
     a0.set_xlim(0, 400)
     a0.set_ylim(330, 0)
     ts = idx / seq["fps"]
@@ -441,7 +441,7 @@ def fig22_tracking(step: int = 6, measure: str = "difference"):
             a1.axvspan(tt - 0.5 / t["fps"], tt + 0.5 / t["fps"], color="0.85", lw=0)
     a1.set_xlabel("time (s)")
     a1.set_ylabel("tip error (mm)")
-    a1.set_title("grey: needle out of the image plane (no measurement)", fontsize=9)
+    a1.set_title("grey: needle out of the image plane (no measurement)", fontsize=11)
     a1.legend(fontsize=8)
     fig.suptitle(f"Reproduces Fig. 22 of the source: needle tip tracking with dt = "
                  f"{1 / t['fps']:.3g} s (estimated tip 'o')")
@@ -532,7 +532,7 @@ def render_kalman(accel_std_mm_s2: float = 100.0, measurement_noise_mm: float = 
     a1.set_ylabel("error (mm)")
     a1.set_xlabel("time (s)")
     a0.set_title(f"Q: sigma_a = {a:.3g} mm/s^2, R: sigma = {r:.3g} mm (q/r = {a / r:.3g} s^-2): "
-                 f"filtered RMS {rms:.3f} mm", fontsize=10)
+                 f"filtered RMS {rms:.3f} mm", fontsize=11)
     return fig
 
 
@@ -673,7 +673,7 @@ def draw_mesh_frame(ax, res, frame: int, *, magnify: float = 1.0, markers: bool 
     label = f"t = {res.time_s[k]:.2f} s (#{k}), {res.phase[k]}"
     if res.misaligned[k]:
         label += "\nMISALIGNED"
-    ax.set_title(label, fontsize=8)
+    ax.set_title(label, fontsize=11)
     ax.set_aspect("equal")
     lo = ref.min(axis=0) - 3
     hi = ref.max(axis=0) + 3
@@ -718,7 +718,7 @@ def fig23_snapshots(res=None, frames=FIG23_FRAMES, *, magnify: float = 1.0):
     mag = "" if magnify == 1 else f", displacements x{magnify:g}"
     fig.suptitle("Reproduces Fig. 23 of the source: tracking simulation with tissue deformation "
                  f"({res.mesh.shape[0]} x {res.mesh.shape[1]} nodes{mag}); ROI dashed, target '+', "
-                 "true tip '+', measured '*', Kalman 'o'", fontsize=10)
+                 "true tip '+', measured '*', Kalman 'o'", fontsize=11)
     return fig
 
 
@@ -749,7 +749,7 @@ def fig24_error(res=None, frames=FIG23_FRAMES):
     ax.set_ylabel("tip error (mm)")
     ax.legend(fontsize=8)
     fig.suptitle("Reproduces Fig. 24 of the source: needle tip estimation error vs time "
-                 "(grey: misaligned, no measurement)", fontsize=10)
+                 "(grey: misaligned, no measurement)", fontsize=11)
     return fig
 
 
@@ -769,7 +769,7 @@ def fig25_mesh(res=None, frames=(20, 40, 60, 100), *, magnify: float = 1.0):
         draw_mesh_frame(ax, res, k, magnify=magnify, markers=False, nodes=True, roi=False)
     mag = "" if magnify == 1 else f", displacements x{magnify:g}"
     fig.suptitle(f"Reproduces Fig. 25 of the source: deformation of a {res.mesh.shape[0]} x "
-                 f"{res.mesh.shape[1]} node mesh during the insertion{mag}", fontsize=10)
+                 f"{res.mesh.shape[1]} node mesh during the insertion{mag}", fontsize=11)
     return fig
 
 
@@ -819,7 +819,7 @@ def render_mesh_frame(frame: int = 100, magnify: float = 1.0):
     fig = _figure(6.5, 4.6)
     ax = fig.subplots()
     draw_mesh_frame(ax, res, frame, magnify=magnify)
-    ax.set_title(ax.get_title() + f"   error {res.error_mm[int(frame)]:.3f} mm", fontsize=8)
+    ax.set_title(ax.get_title() + f"   error {res.error_mm[int(frame)]:.3f} mm", fontsize=11)
     return fig
 
 
@@ -910,7 +910,7 @@ def fig_qr_study(df):
                     color="w" if t.values[i, j] > mid else "k")
     fig.colorbar(im, ax=a0, label="RMS tip error (mm)")
     runs = int(df["runs"].iloc[0]) if "runs" in df else None
-    a0.set_title(f"Kalman RMS, {runs} runs" if runs else "Kalman RMS", fontsize=10)
+    a0.set_title(f"Kalman RMS, {runs} runs" if runs else "Kalman RMS", fontsize=11)
     for r, g in df.groupby("r"):
         g = g.sort_values("q")
         a1.plot(g["q"] / r, g["rms_mm"], "o-", label=f"r = {r:g} mm")
@@ -921,10 +921,10 @@ def fig_qr_study(df):
     a1.set_xscale("log")
     a1.set_xlabel("q / r (s^-2)")
     a1.set_ylabel("RMS tip error (mm)")
-    a1.set_title("one curve: the filter depends on q / r only", fontsize=10)
+    a1.set_title("one curve: the filter depends on q / r only", fontsize=11)
     a1.legend(fontsize=7)
     fig.suptitle("Q/R study of the tracking simulation (thesis 6.2.1), noise "
-                 f"{float(df['noise_sigma_mm'].iloc[0]):g} mm per coordinate", fontsize=10)
+                 f"{float(df['noise_sigma_mm'].iloc[0]):g} mm per coordinate", fontsize=11)
     return fig
 
 
