@@ -226,7 +226,7 @@ def half_level_tip(resp, half, lambd, col, c_first, c_last):
     for i0, dgap in zip(idx[:-1], dif):
         if 1 < dgap <= gap + 1:
             above[i0 + 1:i0 + dgap] = True
-    pnp = _tipmap.p_needle_given_plus(above[None, :])[0]
+    pnp = _tipmap.p_needle_given_plus(above)
     j = a + int(np.argmax(np.where(above, pnp, -np.inf)))
     if j >= L - 1:
         return float(j)
@@ -427,11 +427,11 @@ def estimate_tip(frame: Frame, axis: AxisFit, *, candidate_end=None, candidate_s
     # centre the axis on the shaft: brightness profile across the strip
     prof = strip.image[:, kr + int(c_first):kr + max(int(c_last), int(c_first) + 1)].mean(axis=1)
     kern = _across_kernel(lambd)
-    pbox = np.convolve(prof, kern, mode="same")
+    psm = np.convolve(prof, kern, mode="same")
     exp_c = half - lambd / 4.0
     r_lo, r_hi = int(math.floor(exp_c - lambd / 4.0)), int(math.ceil(exp_c + lambd / 4.0))
-    r_lo, r_hi = max(r_lo, 0), min(r_hi, len(pbox) - 1)
-    rc = _peak_in(pbox, r_lo, r_hi) if r_hi >= r_lo else float(half)
+    r_lo, r_hi = max(r_lo, 0), min(r_hi, len(psm) - 1)
+    rc = _peak_in(psm, r_lo, r_hi) if r_hi >= r_lo else float(half)
     shift = rc - half
     rc = int(round(rc))
     # binarization with the axis stage's scale and thresholds (rank identity for the median)

@@ -33,6 +33,39 @@ import numpy as np
 __all__ = ["tip_terms", "p_needle_given_plus", "tip_probability", "TipMap"]
 
 
+def _eq27_31(b):
+    """Eqs. (27)-(31) of a 2-D bool array along its last axis, the one computation of
+    :func:`tip_terms` and :func:`p_needle_given_plus`: ``(P1, P2, P3, P4, P_N, P_plus,
+    P_N_given_plus)``. After the last column "after" is empty and P3 = P4 = 0."""
+    length = b.shape[1]
+    wb = np.cumsum(b, axis=1, dtype=np.float64)            # whites in 0..n
+    nb = np.arange(1, length + 1, dtype=np.float64)[None, :]  # count in 0..n
+    wa = wb[:, -1:] - wb                                   # whites in n+1..L-1
+    na = length - nb                                       # count in n+1..L-1
+    nsafe = np.where(na > 0, na, 1)
+    p1 = wb / nb
+    p2 = (nb - wb) / nb
+    p3 = wa / nsafe
+    p4 = (na - wa) / nsafe
+    p3[:, -1] = 0.0
+    p4[:, -1] = 0.0
+    a = (p1 + p3) * p1
+    c = p2 + p4
+    pn = a + c * p4                                        # eq. (28)
+    pp = a + c * p2                                        # eq. (30)
+    return p1, p2, p3, p4, pn, pp, pn * p1 / pp            # eq. (31), P(+|N) = P1 (eq. 29)
+
+
+def _as_rows(binary):
+    b = np.asarray(binary) > 0
+    one_d = b.ndim == 1
+    if one_d:
+        b = b[None, :]
+    if b.ndim != 2 or b.shape[1] == 0:
+        raise ValueError("binary must be a 1-D or 2-D array with at least one column")
+    return b, one_d
+
+
 def tip_terms(binary) -> dict:
     """Eqs. (27)-(31) for every position of every row.
 
@@ -46,53 +79,20 @@ def tip_terms(binary) -> dict:
     dict of ndarrays (same shape as ``binary``, float64)
         ``P1, P2, P3, P4, P_N, P_plus_given_N, P_plus, P_N_given_plus``.
     """
-    b = np.asarray(binary) > 0
-    one_d = b.ndim == 1
-    if one_d:
-        b = b[None, :]
-    if b.ndim != 2 or b.shape[1] == 0:
-        raise ValueError("binary must be a 1-D or 2-D array with at least one column")
-    length = b.shape[1]
-    wb = np.cumsum(b, axis=1, dtype=np.float64)           # whites in 0..n
-    nb = np.arange(1, length + 1, dtype=np.float64)[None, :]  # count in 0..n
-    bb = nb - wb
-    total = wb[:, -1:]
-    wa = total - wb                                        # whites in n+1..L-1
-    na = length - nb                                       # count in n+1..L-1
-    ba = na - wa
-    p1, p2 = wb / nb, bb / nb
-    with np.errstate(divide="ignore", invalid="ignore"):
-        p3 = np.where(na > 0, wa / np.where(na > 0, na, 1), 0.0)
-        p4 = np.where(na > 0, ba / np.where(na > 0, na, 1), 0.0)
-    pn = (p1 + p3) * p1 + (p2 + p4) * p4
-    ppn = p1
-    pp = (p1 + p3) * p1 + (p2 + p4) * p2
-    pnp = pn * ppn / pp
-    out = dict(P1=p1, P2=p2, P3=p3, P4=p4, P_N=pn, P_plus_given_N=ppn, P_plus=pp,
+    b, one_d = _as_rows(binary)
+    p1, p2, p3, p4, pn, pp, pnp = _eq27_31(b)
+    out = dict(P1=p1, P2=p2, P3=p3, P4=p4, P_N=pn, P_plus_given_N=p1, P_plus=pp,
                P_N_given_plus=pnp)
     if one_d:
         out = {k: v[0] for k, v in out.items()}
     return out
 
 
-def p_needle_given_plus(b):
-    """P(N|+) (eq. 31) of a 2-D bool array along its last axis: :func:`tip_terms`'s
-    ``P_N_given_plus`` with the same arithmetic, without the other terms."""
-    length = b.shape[1]
-    wb = np.cumsum(b, axis=1, dtype=np.float64)
-    nb = np.arange(1, length + 1, dtype=np.float64)[None, :]
-    wa = wb[:, -1:] - wb
-    na = length - nb
-    nsafe = np.where(na > 0, na, 1)
-    p1 = wb / nb
-    p2 = (nb - wb) / nb
-    p3 = wa / nsafe
-    p4 = (na - wa) / nsafe
-    p3[:, -1] = 0.0
-    p4[:, -1] = 0.0
-    a = (p1 + p3) * p1
-    c = p2 + p4
-    return (a + c * p4) * p1 / (a + c * p2)
+def p_needle_given_plus(binary) -> np.ndarray:
+    """P(N|+) (eq. 31) alone: ``tip_terms(binary)["P_N_given_plus"]``, without the dict."""
+    b, one_d = _as_rows(binary)
+    pnp = _eq27_31(b)[-1]
+    return pnp[0] if one_d else pnp
 
 
 @dataclass(frozen=True)
@@ -138,9 +138,7 @@ def tip_probability(binary_roi_along_axis, gabor_abs=None, *, white_only: bool =
     b = np.asarray(binary_roi_along_axis)
     if b.ndim == 1:
         b = b[None, :]
-    if b.shape[1] == 0:
-        raise ValueError("binary must be a 1-D or 2-D array with at least one column")
-    pnp = p_needle_given_plus(b > 0)
+    pnp = p_needle_given_plus(b)
     g = np.ones_like(pnp) if gabor_abs is None else np.abs(np.asarray(gabor_abs, dtype=np.float64))
     if g.shape != pnp.shape:
         g = g.reshape(pnp.shape)
