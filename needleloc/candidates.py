@@ -65,7 +65,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from needleloc.peaks import parabolic_offset
+from needleloc.peaks import refine_peak
 
 __all__ = ["CandidateSettings", "RidgeMaps", "LineCandidate", "ridge_maps", "ridge_bank",
            "line_candidates", "angle_in_range", "angle_diff_deg"]
@@ -473,12 +473,7 @@ class _Votes:
         v = float(self.acc[i, j])
         if not v > 0:
             return None
-        # the parabolic vertex through the peak's neighbours (refine_peak's, on three values)
-        a = self.acc
-        n_a, n_r = a.shape
-        da = parabolic_offset(float(a[(i - 1) % n_a, j]), v, float(a[(i + 1) % n_a, j]))
-        dr = parabolic_offset(float(a[i, j - 1]), v, float(a[i, j + 1])) if 0 < j < n_r - 1 else 0.0
-        return (i + da) % 180.0, j + dr, v
+        return refine_peak(self.acc[:, j], i, circular=True) % 180.0, refine_peak(self.acc[i], j), v
 
     def remove_near(self, a, b, radius):
         """Withdraw the votes of the pixels within ``radius`` of the segment a-b (reduced px)."""

@@ -147,8 +147,6 @@ class Hypotheses:
         i = self.best_index
         if i is None:
             return None
-        b = self.candidates[i]
-        u = b.direction
         return self._line_end()[0]
 
     @property

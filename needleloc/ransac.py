@@ -214,9 +214,9 @@ def ransac_line(points_xy, *, threshold_px: float = 3.0, max_trials: int = 200,
     # refit on all points
     px, py = np.ascontiguousarray(p[:, 0]), np.ascontiguousarray(p[:, 1])
 
-    def inliers(point, direction):
+    def inliers(point, direction, dist=threshold_px):
         nx_, ny_ = -direction[1], direction[0]
-        return np.abs(px * nx_ + py * ny_ - (point[0] * nx_ + point[1] * ny_)) <= threshold_px
+        return np.abs(px * nx_ + py * ny_ - (point[0] * nx_ + point[1] * ny_)) <= dist
 
     point = sub[i[best]]
     direction = canonical_direction(d[best])
@@ -229,8 +229,7 @@ def ransac_line(points_xy, *, threshold_px: float = 3.0, max_trials: int = 200,
     if refit_threshold_px is not None and refit_threshold_px > threshold_px:
         kept = (point, direction, mask)
         for _ in range(max(0, int(wide_refit_iterations))):
-            nx_, ny_ = -direction[1], direction[0]
-            wide = np.abs(px * nx_ + py * ny_ - (point[0] * nx_ + point[1] * ny_)) <= refit_threshold_px
+            wide = inliers(point, direction, refit_threshold_px)
             if np.count_nonzero(wide) < 2:
                 break
             point, direction = _tls_xy(px[wide], py[wide])
