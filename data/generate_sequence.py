@@ -303,6 +303,21 @@ SCENARIOS: dict[str, Scenario] = {
         phases=(("pre", 2, 0.0), ("insert", 16, 1.1), ("hold", 6, 0.0), ("retract", 12, 0.8)),
         out_of_plane=(9, 10, 11, 12, 13), transition=(8, 14),
         note="left entry, agar, steep and fast, five frames out of plane, pause, retraction"),
+    # development sequences of the tracker (tuning allowed, unlike b, c, d): other seeds,
+    # media, angles and speeds; e drops out of plane two frames after the shaft appears
+    # (the velocity is known from a few short-shaft tips only), f starts with 3 mm in
+    "sequence_dev1": Scenario(
+        name="sequence_dev1", seed=1207, medium="gelatin", fps=20.0, angle_deg=150.0,
+        entry_px=(639.0, 60.0), start_mm=0.0,
+        phases=(("pre", 2, 0.0), ("insert", 16, 0.7), ("hold", 4, 0.0), ("retract", 8, 0.6)),
+        out_of_plane=(9, 10, 11), transition=(8, 12),
+        note="development: right entry, gelatin, dropout just after the first detection, pause, retraction"),
+    "sequence_dev2": Scenario(
+        name="sequence_dev2", seed=1319, medium="agar_gelatin", fps=10.0, angle_deg=40.0,
+        entry_px=(0.0, 50.0), start_mm=3.0,
+        phases=(("insert", 14, 1.0), ("hold", 5, 0.0), ("insert", 6, 0.6), ("retract", 9, 0.9)),
+        out_of_plane=(15, 16, 17), transition=(14, 18),
+        note="development: left entry, agar-gelatin, 3 mm in at frame 0, dropout in the pause, retraction"),
 }
 
 
