@@ -181,6 +181,17 @@ class TipSettings:
     tip_centre_wavelengths : float
         The tip is centred across the shaft on this many wavelengths of shaft
         before it (0: on the whole visible run, as the axis).
+    extend_run_wavelengths : float
+        When the brightness step (:func:`needleloc.tip.step_tip`) lies more
+        than this many wavelengths beyond the axis's visible run, the run is
+        extended to it and the axis re-fitted to the brightness ridge of the
+        whole shaft before the tip is found again (0: never), provided the
+        shaft goes on as a ridge there: ...
+    extend_ridge_share : float
+        ... in at least this share of the columns between the run's end and
+        the step, the brightness along the axis exceeds the band lambda / 2 -
+        lambda above it by half its excess on the run (a bright layer that
+        crosses the ROI beyond the tip lights that band too).
     """
 
     roi_thickness_px: float | None = None
@@ -189,11 +200,14 @@ class TipSettings:
     refine_tip: bool = True
     candidate_end_shift: float = 1.0
     tip_centre_wavelengths: float = 2.0
+    extend_run_wavelengths: float = 2.0
+    extend_ridge_share: float = 0.6
 
     def __post_init__(self):
         for n in ("roi_thickness_px", "extension_px"):
             _positive_or_none("TipSettings", n, getattr(self, n))
-        for n in ("candidate_end_shift", "tip_centre_wavelengths"):
+        for n in ("candidate_end_shift", "tip_centre_wavelengths", "extend_run_wavelengths",
+                  "extend_ridge_share"):
             v = getattr(self, n)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"TipSettings.{n} must be a finite number >= 0, got {v!r}")

@@ -42,12 +42,22 @@ Steps of :func:`estimate_tip`:
    blur shortens the segment, ``TipSettings.candidate_end_shift``); the tip is the median of the three along the
    axis, so that one estimate's outlier (a dim stretch of shaft, a bright
    structure beyond the tip) cannot move it.
+8. **A run that stops short** (a departure, ``TipSettings.extend_run_wavelengths``):
+   on long real shafts the RANSAC line is a degree or two off, its visible
+   run and the candidate segment cover the proximal part only, and the
+   half-level estimate fades along the off axis -- the tip came out 5-6 mm
+   short of the bright tip echo (real linear-probe frames, data/real). When
+   the brightness step lies more than ``extend_run_wavelengths`` beyond the
+   run and the shaft goes on as a ridge there (brighter than the band above
+   it in ``extend_ridge_share`` of the columns, :func:`_ridge_share`; a layer
+   crossing the ROI beyond the tip is as bright above the axis), the run is
+   extended to the step and steps 1-7 run once more on it.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
@@ -268,6 +278,24 @@ def step_tip(profile, c_first, min_seg, window=None):
     return float(a + k[j])
 
 
+def _ridge_share(img, rc, lambd, kr, strip_w, bright, c_first, c_last, c_stop):
+    """Share of the columns ``(c_last, c_stop)`` where the shaft's brightness along the axis
+    (``bright``) exceeds the band lambda / 2 - lambda above it by at least half of its median
+    excess over the visible run ``[c_first, c_last]``: a shaft goes on as a ridge, a bright
+    layer that crosses the ROI beyond the tip lights the band above it as much."""
+    r0 = max(int(round(rc - lambd)), 0)
+    r1 = max(int(round(rc - lambd / 2)), r0 + 1)
+    up = img[r0:r1, kr:strip_w - kr].mean(axis=0, dtype=np.float64)
+    d = bright - up
+    a0, a1, e1 = int(max(c_first, 0)), int(c_last), int(c_stop)
+    if e1 <= a1 + 1 or a1 < a0:
+        return 0.0
+    run = float(np.median(d[a0:a1 + 1]))
+    if not run > 0:
+        return 0.0
+    return float(np.mean(d[a1 + 1:e1] > 0.5 * run))
+
+
 def _across_kernel(lambd):
     """Smoothing of a brightness profile across the shaft: a Gaussian of lambda / 12 (a
     quarter of the shaft's echo; a box as wide as the echo would make its peak a plateau,
@@ -391,6 +419,11 @@ def estimate_tip(frame: Frame, axis: AxisFit, *, candidate_end=None, candidate_s
 
     Returns None when the axis is too short for a ROI.
     """
+    return _estimate_tip(frame, axis, candidate_end, candidate_sigma_px, settings, extend=True)
+
+
+def _estimate_tip(frame, axis, candidate_end, candidate_sigma_px, settings, *, extend):
+    """:func:`estimate_tip`; ``extend``: step 8 may run steps 1-7 once more on a longer run."""
     img = frame.image
     h, w = img.shape
     gab = axis.gabor
@@ -456,6 +489,18 @@ def estimate_tip(frame: Frame, axis: AxisFit, *, candidate_end=None, candidate_s
     band_rows = slice(max(rc_i - max(int(round(lambd / 8)), 1), 0), rc_i + max(int(round(lambd / 8)), 1) + 1)
     bright = strip.image[band_rows, kr:strip_w - kr].mean(axis=0)
     col_step = step_tip(bright, c_first, max(int(round(lambd)), 3))
+    ext_w = settings.tip.extend_run_wavelengths
+    if (extend and ext_w > 0 and col_step is not None and col_step - c_last > ext_w * lambd):
+        # step 8: the shaft goes on well beyond the axis's visible run (an axis a degree or
+        # two off a long shaft loses its far end): extend the run to the step, start again
+        far = p_start + col_step * u
+        above = _ridge_share(strip.image, rc, lambd, kr, strip_w, bright, c_first, c_last, col_step)
+        s_far = float((far - axis.line.point) @ axis.line.direction)
+        if s_far > axis.run[1] and above >= settings.tip.extend_ridge_share:
+            longer = replace(axis, run=(axis.run[0], s_far) + tuple(axis.run[2:]))
+            again = _estimate_tip(frame, longer, candidate_end, candidate_sigma_px, settings, extend=False)
+            if again is not None:
+                return again
     col_thesis = col
     if settings.tip.refine_tip:
         # step 7: the median of three estimates of where the shaft ends

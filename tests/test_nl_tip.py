@@ -5,6 +5,8 @@ tip is known by construction and not by the code under test.
 """
 
 import dataclasses
+import json
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -104,3 +106,65 @@ def test_the_half_level_run_bridges_the_dips_of_a_beaded_shaft():
         resp[half - 2:half + 3, c0:c0 + 30] = 1.0
     col = half_level_tip(resp, half, lambd, col=10.0, c_first=0.0, c_last=30.0)
     assert 235.0 <= col <= 242.0
+
+
+def _tip_with(frame, axis, **tip_settings):
+    from needleloc.tip import estimate_tip
+
+    s = dataclasses.replace(DEFAULT_SETTINGS, tip=dataclasses.replace(DEFAULT_SETTINGS.tip, **tip_settings))
+    return estimate_tip(frame, axis, settings=s)
+
+
+REAL = Path(__file__).resolve().parent.parent / "data" / "real" / "needle"
+
+
+@pytest.mark.skipif(not (REAL / "truth.json").exists(), reason="data/real not present")
+@pytest.mark.parametrize("name", ["wolzenburg_frame_30.png", "wolzenburg_frame_40.png"])
+def test_a_long_real_shaft_s_run_is_extended_to_its_bright_tip(name):
+    # real linear-probe frames: the axis is about 2 deg off the 30-mm shaft and its run (and
+    # the candidate segment) ends 10 mm before the shaft's bright tip echo; the half-level
+    # estimate along the off axis fades with it. The reference is the hand annotation
+    # (data/real/needle/truth.json, tip uncertainty 0.5 mm)
+    from needleloc.io import read_image
+
+    ann = next(i for i in json.loads((REAL / "truth.json").read_text())["images"] if i["image"] == name)
+    img = read_image(REAL / name)
+    off = dataclasses.replace(DEFAULT_SETTINGS, tip=dataclasses.replace(DEFAULT_SETTINGS.tip,
+                                                                       extend_run_wavelengths=0.0))
+    err = {}
+    for key, st in (("on", DEFAULT_SETTINGS), ("off", off)):
+        r = locate(img, ann["pixel_mm"], settings=st)
+        assert r.found
+        err[key] = float(np.hypot(*(r.tip - np.array(ann["tip"])))) * ann["pixel_mm"]
+    assert err["off"] > 4.0
+    assert err["on"] <= 1.7
+
+
+def test_a_bright_layer_beyond_the_tip_does_not_extend_the_run():
+    # the shaft ends where its run ends; 40-190 px beyond the tip a wide bright layer crosses
+    # the ROI, so the brightness step lies beyond the layer, 200 px past the run -- but the
+    # band above the axis is as bright there as the axis: no ridge, no extension
+    u, n = _unit(32.0)
+    entry = np.array([40.0, 40.0])
+    tip = entry + 300 * u
+    img = _frame([(entry, tip)]).astype(np.float32)
+    layer = np.zeros_like(img)
+    c = tip + 130 * u
+    cv2.line(layer, tuple(int(v) for v in c - 300 * n), tuple(int(v) for v in c + 300 * n), 1.0, 150)
+    img = np.clip(img + 90 * cv2.GaussianBlur(layer, (0, 0), 3), 0, 255).astype(np.uint8)
+    st = locate(img, 0.06, return_intermediates=True).intermediates
+    on = _tip_with(st.frame, st.axis)
+    off = _tip_with(st.frame, st.axis, extend_run_wavelengths=0.0)
+    unguarded = _tip_with(st.frame, st.axis, extend_ridge_share=0.0)
+    assert on.columns[3] > on.last_column + 150            # the step lies beyond the layer
+    assert on.last_column == off.last_column and np.allclose(on.tip, off.tip)
+    assert unguarded.last_column > on.last_column + 150    # without the ridge test: extended
+    assert abs(float((on.tip - tip) @ u)) <= 8.0
+
+
+def test_run_extension_settings_are_checked():
+    for bad in (-1.0, float("nan"), True):
+        with pytest.raises(ValueError, match="extend_run_wavelengths"):
+            TipSettings(extend_run_wavelengths=bad)
+        with pytest.raises(ValueError, match="extend_ridge_share"):
+            TipSettings(extend_ridge_share=bad)
