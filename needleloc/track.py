@@ -28,7 +28,11 @@
    needle, rejected measurement, unreadable frame). Once the insertion angle
    is known the filter is a constant-velocity model *along the shaft*
    (:meth:`~needleloc.kalman.KalmanTip.set_direction`): through missed
-   frames it coasts along the shaft at the estimated insertion speed;
+   frames it coasts along the shaft at the estimated insertion speed (the
+   Theil-Sen slope of the last accepted tips; the last step's speed when the
+   last tip lies off that slope's line by more than
+   ``velocity_change_sigma`` x the measurement noise: the needle stopped or
+   turned back just before the dropout);
 4. **re-acquisition**: ``reacquire_after`` consecutive rejected confident
    detections that agree with each other (on one line, each within
    reach of the previous at ``max_speed_mm_s``) restart the line and the filter on them
@@ -219,6 +223,11 @@ class TrackerSettings:
         shaft becomes the Theil-Sen slope (median of the pairwise slopes) of
         the last ``velocity_window`` accepted tips along the shaft (within
         ``velocity_window + 2`` frames); 0 or 1: the filter's own velocity.
+    velocity_change_sigma : float
+        ... unless the last of those tips lies more than this many
+        ``measurement_noise_mm`` off the Theil-Sen line (the motion changed
+        at the last frame: the needle stopped, started or turned back), when
+        the velocity is that of the last step (0: never).
     """
 
     accel_std_mm_s2: float = 100.0
@@ -242,6 +251,7 @@ class TrackerSettings:
     entry_margin_mm: float = 2.0
     min_advance_mm: float = 0.1
     velocity_window: int = 6
+    velocity_change_sigma: float = 3.0
 
     def __post_init__(self):
         def pos(name, allow_zero=False):
@@ -256,7 +266,7 @@ class TrackerSettings:
                   "init_velocity_std_mm_s", "gate_min_mm", "max_speed_mm_s", "axis_tol_mm",
                   "angle_tol_deg", "min_axis_mm", "entry_margin_mm"):
             pos(n)
-        for n in ("accel_across_mm_s2", "min_advance_mm"):
+        for n in ("accel_across_mm_s2", "min_advance_mm", "velocity_change_sigma"):
             pos(n, allow_zero=True)
         if int(self.velocity_window) != self.velocity_window or self.velocity_window < 0:
             raise ValueError("TrackerSettings.velocity_window must be an integer >= 0")
@@ -680,6 +690,14 @@ class _Tracker:
         if not ok.any():
             return
         v = float(np.median(ds[iu][ok] / dt[iu][ok]))
+        # a change of motion (a stop, a start, a reversal) at the last accepted tip: it lies
+        # off the window's line by more than the measurement noise allows, and the window's
+        # slope is the motion before it -- the last step's velocity is the motion now
+        k = self.s.velocity_change_sigma
+        if k > 0 and len(h) >= 3 and t[-1] > t[-2]:
+            b = float(np.median(sa - v * t))
+            if abs(sa[-1] - (v * t[-1] + b)) > k * self.s.measurement_noise_mm:
+                v = float((sa[-1] - sa[-2]) / (t[-1] - t[-2]))
         # this frame's prediction was made with the old velocity: make it again with the new one
         prev = kf.x[:2] - kf.x[2:] * kf.dt
         kf.x[2:] = u * v

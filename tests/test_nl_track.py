@@ -451,3 +451,24 @@ def test_first_detection_after_a_tentative_one_starts_with_their_velocity():
     assert recs[1].decision == "initialised"
     # 0.8 mm per 0.1 s = 8 mm/s along the shaft, from the pair (frame 0's weak candidate and frame 1)
     np.testing.assert_allclose(recs[1].velocity * PIXEL_MM, 8.0 * u, atol=1e-6)
+
+
+@pytest.mark.parametrize("fps, mm_per_frame", [(10.0, 1.0), (25.0, 1.1)])
+def test_a_stop_just_before_a_dropout_is_not_coasted_through(fps, mm_per_frame):
+    # the needle advances, stops (frame 10 = frame 9), then three frames are out of plane;
+    # the window's Theil-Sen slope is the motion before the stop, the last tip lies a whole
+    # step off its line: the coasting holds the tip instead of running on. (A step below
+    # 3 x measurement_noise_mm = 0.9 mm cannot be told from the localizer's noise in one
+    # frame and is coasted through at the old speed.)
+    tips, u = _insertion(10, fps, mm_per_frame)
+    tips = tips + [tips[-1]] * 6
+    script = [(t, 35.0, 0.9) for t in tips]
+    for k in (11, 12, 13):
+        script[k] = None
+    recs = track(_frames(16), fps=fps, pixel_mm=PIXEL_MM, locate_fn=Scripted(script))
+    held = max(np.hypot(*(recs[k].tip - tips[k])) * PIXEL_MM for k in (11, 12, 13))
+    assert [recs[k].decision for k in (11, 12, 13)] == ["coasting"] * 3
+    assert held < 0.5                 # the filtered stop itself lags the measured one by < 0.4 mm
+    run_on = track(_frames(16), fps=fps, pixel_mm=PIXEL_MM, locate_fn=Scripted(script),
+                   settings=TrackerSettings(velocity_change_sigma=0.0))
+    assert max(np.hypot(*(run_on[k].tip - tips[k])) * PIXEL_MM for k in (11, 12, 13)) > 1.5
