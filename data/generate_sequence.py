@@ -667,6 +667,7 @@ TIP_U_RANGE_PX = (-3.0, 12.0)  # band end - true tip along the axis (PSF blur: p
 MIN_CORR_FAR = 0.9  # speckle far from the needle vs the needle-free reference
 MAX_INVISIBLE_RATIO = 1.25  # shaft / background median grey for out-of-plane frames
 MAX_PCA_ERR_DEG = 2.0
+MIN_PCA_GROWTH_MM = 3.0  # eq. 14 pairs: at least this much more needle in the later frame
 
 
 def verify(out_dir: Path) -> int:
@@ -688,6 +689,7 @@ def verify(out_dir: Path) -> int:
     _, v_line = _axis_coords(any_rec, ref.shape)
     far = (v_line < -60) | (v_line > 80)
     corrs, fails = [], 0
+    transition = set((truth.get("motion") or {}).get("transition_frames") or [])
     for rec in truth["frames"]:
         k = rec["frame"]
         img = imgs[k]
@@ -718,8 +720,10 @@ def verify(out_dir: Path) -> int:
                 line += f" v_peak={vi['v_peak_px']:5.2f} width={vi['band_width_px']:4.1f} tip_u={vi['tip_u_px']:5.1f}"
                 line += f" gabor_ratio={vi['gabor_ratio']:4.2f}"
                 if rec["visible"]:
+                    # a transition frame (half out of plane) is dimmer: its band may end early
                     ok = (abs(vi["v_peak_px"]) <= MAX_BAND_OFFSET_PX
-                          and TIP_U_RANGE_PX[0] <= vi["tip_u_px"] <= TIP_U_RANGE_PX[1])
+                          and (rec["frame"] in transition
+                               or TIP_U_RANGE_PX[0] <= vi["tip_u_px"] <= TIP_U_RANGE_PX[1]))
                     fails += not ok
                     line += "" if ok else "  <-- FAIL"
             if not rec["visible"]:
@@ -727,17 +731,37 @@ def verify(out_dir: Path) -> int:
                 fails += not ok
                 line += "  (invisible: ok)" if ok else "  <-- FAIL (should be invisible)"
         print(line, flush=True)
-    # Thesis eq. (14): frames k apart (k = fps: one second), binarized, PCA.
+    # Thesis eq. (14): frames k apart (k = fps: one second), binarized, PCA. The sequence angle
+    # is the beginning of the insertion's (thesis 4.2.2): pairs within the first insertion (and
+    # the frames before it; a dropout between them is allowed, not at either end), and at least
+    # MIN_PCA_GROWTH_MM more needle in the later one (a pair across a pause, a dropout or a
+    # retraction shows none, or not the shaft alone)
     k = int(round(truth["fps"]))
-    for a in (0, 5, 10, 15, 20):
-        b = a + k
-        if a in imgs and b in imgs:
-            ang, npx = pca_angle(imgs[b] - imgs[a], 40.0)
-            err = abs((ang - truth["angle_deg"] + 90) % 180 - 90)
-            ok = err <= MAX_PCA_ERR_DEG
-            fails += not ok
-            print(f"eq.14 difference frame {b} - frame {a}: PCA angle {ang:.2f} deg "
-                  f"(true {truth['angle_deg']}), {npx} px" + ("" if ok else "  <-- FAIL"), flush=True)
+    recs = {r["frame"]: r for r in truth["frames"]}
+
+    def grown(a, b):
+        span = [recs.get(j) for j in range(a, b + 1)]
+        if any(r is None or r["phase"] not in ("pre-insert", "insert", "out-of-plane") for r in span):
+            return False
+        ra, rb = span[0], span[-1]
+        if not rb["visible"] or (ra["needle"] and not ra["visible"]):
+            return False
+        before = (ra.get("inserted_mm") or 0.0) if ra["needle"] else 0.0
+        return (rb.get("inserted_mm") or 0.0) - before >= MIN_PCA_GROWTH_MM
+
+    pairs = [(a, a + k) for a in sorted(imgs) if a + k in imgs and grown(a, a + k)]
+    if len(pairs) > 5:
+        pairs = [pairs[i] for i in np.linspace(0, len(pairs) - 1, 5).round().astype(int)]
+    if not pairs:
+        print(f"eq.14: no pair of frames {k} apart with {MIN_PCA_GROWTH_MM:g} mm more needle in the "
+              "later one (nothing to check)")
+    for a, b in pairs:
+        ang, npx = pca_angle(imgs[b] - imgs[a], 40.0)
+        err = abs((ang - truth["angle_deg"] + 90) % 180 - 90)
+        ok = err <= MAX_PCA_ERR_DEG
+        fails += not ok
+        print(f"eq.14 difference frame {b} - frame {a}: PCA angle {ang:.2f} deg "
+              f"(true {truth['angle_deg']}), {npx} px" + ("" if ok else "  <-- FAIL"), flush=True)
     print(f"correlation with frame {ref_frames[0]} far from the needle: min {min(corrs):.4f}, "
           f"median {np.median(corrs):.4f}")
     print("OK" if fails == 0 else f"{fails} FAIL(s)")
