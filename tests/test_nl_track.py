@@ -472,3 +472,10 @@ def test_a_stop_just_before_a_dropout_is_not_coasted_through(fps, mm_per_frame):
     run_on = track(_frames(16), fps=fps, pixel_mm=PIXEL_MM, locate_fn=Scripted(script),
                    settings=TrackerSettings(velocity_change_sigma=0.0))
     assert max(np.hypot(*(run_on[k].tip - tips[k])) * PIXEL_MM for k in (11, 12, 13)) > 1.5
+
+
+def test_velocity_change_sigma_is_checked():
+    for bad in (-1.0, float("nan"), True):
+        with pytest.raises(ValueError, match="velocity_change_sigma"):
+            TrackerSettings(velocity_change_sigma=bad)
+    assert TrackerSettings(velocity_change_sigma=0).velocity_change_sigma == 0
