@@ -24,11 +24,14 @@ frame's full resolution:
    the kernel's own wavelength (a departure: the inlier distance lambda / 4 is
    narrower than the binarized shaft -- with a wider kernel for a thick echo
    several times narrower -- and a slice of it can lie tilted inside it);
+   a line more than ``RansacSettings.max_offset_wavelengths`` across from
+   where the candidate puts it is another structure in the band (the band is
+   1.5 wavelengths wide, a parallel layer can lie in it) and is not taken;
 5. the visible shaft: the longest run of inliers along the axis without a gap
    above ``max_gap`` px -- its first inlier is the proximal end of the visible
    shaft, its last one where the tip stage starts looking.
 
-When no threshold gives a RANSAC line that agrees with the candidate, the
+When no threshold gives a RANSAC line that agrees with the candidate (in angle and offset), the
 candidate's own line is the axis (``AxisFit.from_candidate``).
 
 The candidate's angle comes from the reduced ridge bank and can be a degree
@@ -283,6 +286,11 @@ def fit_axis(frame: Frame, candidate: LineCandidate, gab: GaborStage | None = No
         kinds = [settings.threshold.kind] + [k for k in ("mean", "otsu") if k != settings.threshold.kind]
     else:
         kinds = list(threshold_kinds)
+    # where the RANSAC line should lie: on the odd response's positive lobe, lambda / 4 to the
+    # (cos theta, sin theta) side of the candidate's ridge (the candidate's own line below)
+    th = math.radians(gab.theta_deg)
+    lobe = (lambd / 4.0) * np.array([math.cos(th), math.sin(th)])
+    expected = 0.5 * (candidate.start + candidate.end) + lobe
     best = None
     for kind in kinds:
         if gab.thresholds.get(kind) >= 255.0:
@@ -304,6 +312,9 @@ def fit_axis(frame: Frame, candidate: LineCandidate, gab: GaborStage | None = No
                                 max(rs.refit_width * r_thr, lambd / 4.0))
         if f is None or angle_diff_deg(f.angle_deg, candidate.angle_deg) > rs.angle_tol_deg:
             continue
+        if abs(float((expected - f.point) @ np.array([-f.direction[1], f.direction[0]]))) \
+                > rs.max_offset_wavelengths * lambd:
+            continue                               # a parallel structure elsewhere in the band
         s_in = (pts[f.inliers] - f.point) @ f.direction
         run = longest_run(s_in, max_gap)
         cand = (kind, b, t_used, pts, f, run)
@@ -316,12 +327,9 @@ def fit_axis(frame: Frame, candidate: LineCandidate, gab: GaborStage | None = No
         kind, b, t_used, pts, f, run = best
         return AxisFit(line=f, angle_deg=f.angle_deg, run=run, threshold_kind=kind, threshold=t_used,
                        binary=b, points=pts, gabor=gab, from_candidate=False)
-    # the candidate's own line; the RANSAC line sits on the odd response's positive lobe,
-    # lambda / 4 to the (cos theta, sin theta) side of the shaft, and so does this one
-    th = math.radians(gab.theta_deg)
-    lobe = (lambd / 4.0) * np.array([math.cos(th), math.sin(th)])
+    # the candidate's own line, on the lobe as a RANSAC line would be
     u = candidate.direction
-    point = 0.5 * (candidate.start + candidate.end) + lobe
+    point = expected
     half_len = 0.5 * candidate.length_px
     line = _ransac.LineFit(point=point, direction=u, inliers=np.zeros(0, bool), n_inliers=0,
                            angle_deg=candidate.angle_deg, rms_px=float("nan"),

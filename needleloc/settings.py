@@ -132,6 +132,14 @@ class RansacSettings:
         ``refit_threshold_px``): the inlier distance lambda / 4 is narrower
         than the binarized shaft, whose inliers then form a slice that can
         lie tilted inside it. 1: the source's fit.
+    max_offset_wavelengths : float
+        A RANSAC line further than this many Gabor wavelengths across from
+        where the candidate puts it (lambda / 4 beside the candidate's
+        ridge, at the candidate's midpoint) is another structure in the band
+        (the band is 1.5 wavelengths wide): that threshold's fit is not
+        taken, and without any the candidate's line is the axis. On the
+        development sets the fits on the needle lie within 0.06 lambda of
+        it; a parallel band 1 lambda away took a real needle's axis.
     """
 
     threshold_px: float | None = None
@@ -142,6 +150,7 @@ class RansacSettings:
     max_gap_px: float | None = None
     refine_passes: int = 0
     refit_width: float = 2.0
+    max_offset_wavelengths: float = 0.5
 
     def __post_init__(self):
         for n in ("threshold_px", "band_px", "max_gap_px"):
@@ -155,6 +164,9 @@ class RansacSettings:
             raise ValueError(f"RansacSettings.refine_passes must be an integer >= 0, got {self.refine_passes!r}")
         if not (0 < self.angle_tol_deg <= 90):
             raise ValueError(f"RansacSettings.angle_tol_deg must be in (0, 90], got {self.angle_tol_deg!r}")
+        v = self.max_offset_wavelengths
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not (v > 0):   # inf: no check
+            raise ValueError(f"RansacSettings.max_offset_wavelengths must be a number > 0, got {v!r}")
 
 
 @dataclass(frozen=True)

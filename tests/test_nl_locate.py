@@ -283,6 +283,48 @@ def test_real_frames_without_a_needle():
     assert r.n_no_needle == 22 and r.n_rejected >= 21
 
 
+def test_a_ransac_line_far_from_the_candidate_is_not_its_axis():
+    # the candidate moved one wavelength across its shaft: the only line RANSAC finds in the
+    # band is then 1 lambda from where the candidate puts it -- another structure, as far as the
+    # axis stage can tell -- and the candidate's own line is the axis; without the check the fit
+    # jumps to it (a real needle's axis took a parallel band 7 mm away so, wolzenburg frame 45)
+    img = synth.needle_image(angle_deg=35, rng=1).image
+    r = locate(img, PIXEL_MM, return_intermediates=True)
+    fr, c = r.intermediates.frame, r.intermediates.hypotheses.best
+    wf = DEFAULT_SETTINGS.candidates.scales[c.scale]
+    gab = gabor_stage(fr, c, width_factor=wf)
+    on = fit_axis(fr, c, gab)
+    assert not on.from_candidate
+    moved = replace(c, start=c.start + gab.lambd * c.normal, end=c.end + gab.lambd * c.normal)
+    gab_m = gabor_stage(fr, moved, width_factor=wf)
+    kept = fit_axis(fr, moved, gab_m)
+    jumped = fit_axis(fr, moved, gab_m, settings=replace(
+        DEFAULT_SETTINGS, ransac=RansacSettings(max_offset_wavelengths=float("inf"))))
+    assert kept.from_candidate and not jumped.from_candidate
+    n = c.normal
+    assert abs(float((jumped.line.point - on.line.point) @ n)) < 0.1 * gab.lambd
+    assert abs(float((kept.line.point - on.line.point) @ n)) > 0.7 * gab.lambd
+    with pytest.raises(ValueError, match="max_offset_wavelengths"):
+        RansacSettings(max_offset_wavelengths=0.0)
+
+
+@pytest.mark.skipif(not (DATA / "real" / "needle" / "truth.json").exists(), reason="data/real not present")
+def test_a_real_needle_s_axis_stays_on_its_candidate():
+    # wolzenburg frame 45: the candidate lies on the shaft, but RANSAC's best line in the
+    # 1.5-wavelength band was a broader parallel band 1 lambda (7 mm) above it; the reference is
+    # the hand annotation (data/real/needle/truth.json)
+    ann = next(i for i in json.loads((DATA / "real" / "needle" / "truth.json").read_text())["images"]
+               if i["image"] == "wolzenburg_frame_45.png")
+    img = read_image(DATA / "real" / "needle" / "wolzenburg_frame_45.png")
+    px = ann["pixel_mm"]
+    on = locate(img, px)
+    off = locate(img, px, settings=replace(DEFAULT_SETTINGS,
+                                           ransac=RansacSettings(max_offset_wavelengths=float("inf"))))
+    err = {k: float(np.hypot(*(r.tip - np.array(ann["tip"])))) * px for k, r in (("on", on), ("off", off))}
+    assert on.found and err["on"] <= 1.0 and _err(on.angle_deg, ann["angle_deg"]) <= 2.0
+    assert err["off"] > 5.0
+
+
 @pytest.mark.skipif(not (DATA / "real" / "needle" / "truth.json").exists(), reason="data/real not present")
 def test_real_needle_frames():
     # measured when the last change was finished: 5/8 found (the three short shafts of
