@@ -160,7 +160,11 @@ def decide(frame: Frame, hyp: Hypotheses | None, axis: AxisFit | None, tip: TipE
     region like a layer (within ``crossing_max_angle_deg`` of the horizontal,
     its tip and its entry within ``crossing_margin`` shaft widths of the
     region's boundary, along the axis; a needle's tip lies inside); otherwise
-    ``found=False`` with the first reason that applies.
+    ``found=False`` with the first reason that applies. The angle is the axis
+    stage's (RANSAC + TLS), or, when the tip stage had to extend the visible
+    run (:mod:`needleloc.tip`, step 8: the RANSAC line covered the proximal
+    part of a long shaft only), that of its brightness-ridge refit over the
+    whole shaft.
     """
     T = {} if timings is None else timings
     px = frame.pixel_mm
@@ -184,6 +188,8 @@ def decide(frame: Frame, hyp: Hypotheses | None, axis: AxisFit | None, tip: TipE
     angle = float(axis.angle_deg)
     if tip is None:
         return answer(False, "axis too short", score=min(p, 0.49), angle=angle)
+    if tip.extended:            # the tip stage's refit over the whole shaft (needleloc.tip, step 8)
+        angle = float(math.degrees(math.atan2(tip.direction[1], tip.direction[0])) % 180.0)
     length = float(np.hypot(*(tip.tip - tip.entry)))
     u = (tip.tip - tip.entry) / max(length, 1e-9)
     reach = settings.score.crossing_margin * frame.scale.shaft_px

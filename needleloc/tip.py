@@ -51,7 +51,9 @@ Steps of :func:`estimate_tip`:
    run and the shaft goes on as a ridge there (brighter than the band above
    it in ``extend_ridge_share`` of the columns, :func:`_ridge_share`; a layer
    crossing the ROI beyond the tip is as bright above the axis), the run is
-   extended to the step and steps 1-7 run once more on it.
+   extended to the step and steps 1-7 run once more on it; the axis angle is
+   then that of the brightness-ridge refit over the whole shaft
+   (``TipEstimate.extended``), not the RANSAC line's.
 """
 
 from __future__ import annotations
@@ -104,6 +106,13 @@ class TipEstimate:
         without one), and the tip (step 7).
     first_column, last_column : float
         Strip columns of the visible shaft's first and last RANSAC inliers.
+    direction : ndarray (2,) or None
+        Unit vector (pointing down) of the axis re-fitted to the shaft's
+        brightness ridge (:func:`centreline`), the ROI's long side.
+    extended : bool
+        Step 8 extended the visible run: the RANSAC line covered only the
+        proximal part of the shaft, and ``direction``, fitted on all of it,
+        is the better axis (:func:`needleloc.locate.decide` reports it).
     """
 
     tip: np.ndarray
@@ -118,6 +127,8 @@ class TipEstimate:
     columns: tuple
     first_column: float
     last_column: float
+    direction: np.ndarray | None = None
+    extended: bool = False
 
     @property
     def axis(self) -> np.ndarray:
@@ -500,7 +511,7 @@ def _estimate_tip(frame, axis, candidate_end, candidate_sigma_px, settings, *, e
             longer = replace(axis, run=(axis.run[0], s_far) + tuple(axis.run[2:]))
             again = _estimate_tip(frame, longer, candidate_end, candidate_sigma_px, settings, extend=False)
             if again is not None:
-                return again
+                return replace(again, extended=True)
     col_thesis = col
     if settings.tip.refine_tip:
         # step 7: the median of three estimates of where the shaft ends
@@ -531,4 +542,4 @@ def _estimate_tip(frame, axis, candidate_end, candidate_sigma_px, settings, *, e
                        columns=(float(col_map), float(col_run), float(col_thesis),
                                 float("nan") if col_step is None else col_step, float(col)),
                        first_column=float(c_first),
-                       last_column=float(c_last))
+                       last_column=float(c_last), direction=np.asarray(u, dtype=float))

@@ -197,7 +197,11 @@ def test_the_turned_kernel_refines_the_angle(name, angle):
         first = fit_axis(fr, c, gabor_stage(fr, c, width_factor=wf, settings=settings), settings=settings)
         once = refine_axis(fr, first, c, width_factor=wf, settings=settings)
         assert not once.from_candidate
-        assert r.angle_deg == once.angle_deg                      # what locate() reports
+        te = r.intermediates.tip
+        if te.extended:        # the tip stage extended the run: its refit's angle is reported
+            assert r.angle_deg == pytest.approx(np.degrees(np.arctan2(te.direction[1], te.direction[0])) % 180)
+        else:
+            assert r.angle_deg == once.angle_deg                  # what locate() reports
         if settings is source_fit:
             assert _err(once.angle_deg, angle) < 0.3 and _err(once.angle_deg, angle) < 0.5 * _err(first.angle_deg, angle)
         else:

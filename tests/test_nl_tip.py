@@ -131,13 +131,16 @@ def test_a_long_real_shaft_s_run_is_extended_to_its_bright_tip(name):
     img = read_image(REAL / name)
     off = dataclasses.replace(DEFAULT_SETTINGS, tip=dataclasses.replace(DEFAULT_SETTINGS.tip,
                                                                        extend_run_wavelengths=0.0))
-    err = {}
+    err, ang = {}, {}
     for key, st in (("on", DEFAULT_SETTINGS), ("off", off)):
-        r = locate(img, ann["pixel_mm"], settings=st)
-        assert r.found
+        r = locate(img, ann["pixel_mm"], settings=st, return_intermediates=True)
+        assert r.found and r.intermediates.tip.extended == (key == "on")
         err[key] = float(np.hypot(*(r.tip - np.array(ann["tip"])))) * ann["pixel_mm"]
+        ang[key] = abs((r.angle_deg - ann["angle_deg"] + 90.0) % 180.0 - 90.0)
     assert err["off"] > 4.0
     assert err["on"] <= 1.7
+    # the angle reported is the refit over the whole shaft's: 2.3-2.4 deg -> 0.5 and 1.1 deg
+    assert ang["off"] > 2.0 and ang["on"] <= 1.2
 
 
 def test_a_bright_layer_beyond_the_tip_does_not_extend_the_run():
