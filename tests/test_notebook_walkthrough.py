@@ -239,6 +239,14 @@ def test_walkthrough_06_more_bins_change_the_packing_and_the_bench(default06):
     base = default06
     ns = run(NB06, SHORT_06 + [(r"^BINS = 2 ", "BINS = 3 ")])
     assert ns["BINS"] == 3 and len(ns["bins"]) == 3 and len(ns["bench"].bins) == 3
-    assert max(ns["bin_ms"]) < max(base["bin_ms"]) + 1.0     # stage times re-measured: a margin
+    # the packing of the run's own stage times (re-measured in each run, so the two runs' times
+    # are not compared: on a loaded machine they differ by more than any margin): three bins
+    # are packed optimally and their slowest is no slower than two bins' of the same times
+    from needleloc.locate import STAGE_NAMES
+    from needleloc.pipeline import bin_times, pack_bins
+
+    times = [ns["stage_ms"][n] for n in STAGE_NAMES]
+    assert ns["bins"] == pack_bins(times, 3) and ns["bin_ms"] == bin_times(times, ns["bins"])
+    assert max(ns["bin_ms"]) <= max(bin_times(times, pack_bins(times, 2)))
     assert ns["t3_bins"] != base["t3_bins"] and len(ns["t3_bins"]) == 3
     assert ns["result"]["ideal_speedup"] != base["result"]["ideal_speedup"]
