@@ -312,8 +312,7 @@ def fit_axis(frame: Frame, candidate: LineCandidate, gab: GaborStage | None = No
                                 max(rs.refit_width * r_thr, lambd / 4.0))
         if f is None or angle_diff_deg(f.angle_deg, candidate.angle_deg) > rs.angle_tol_deg:
             continue
-        if abs(float((expected - f.point) @ np.array([-f.direction[1], f.direction[0]]))) \
-                > rs.max_offset_wavelengths * lambd:
+        if abs(float(f.distance(expected))) > rs.max_offset_wavelengths * lambd:
             continue                               # a parallel structure elsewhere in the band
         s_in = (pts[f.inliers] - f.point) @ f.direction
         run = longest_run(s_in, max_gap)

@@ -42,6 +42,7 @@ import numpy as np
 from needleloc.axis import AxisFit, GaborStage, fit_axis, gabor_stage, refine_axis
 from needleloc.hypotheses import Hypotheses, crosses_as_layer, find_hypotheses
 from needleloc.preprocess import Frame, check_pixel_mm, prepare
+from needleloc.ransac import line_angle_deg
 from needleloc.region import distance_to_region_edge
 from needleloc.settings import DEFAULT_SETTINGS, Hints, LocalizerSettings
 from needleloc.tip import TipEstimate, estimate_tip
@@ -189,7 +190,7 @@ def decide(frame: Frame, hyp: Hypotheses | None, axis: AxisFit | None, tip: TipE
     if tip is None:
         return answer(False, "axis too short", score=min(p, 0.49), angle=angle)
     if tip.extended:            # the tip stage's refit over the whole shaft (needleloc.tip, step 8)
-        angle = float(math.degrees(math.atan2(tip.direction[1], tip.direction[0])) % 180.0)
+        angle = line_angle_deg(tip.direction)
     length = float(np.hypot(*(tip.tip - tip.entry)))
     u = (tip.tip - tip.entry) / max(length, 1e-9)
     reach = settings.score.crossing_margin * frame.scale.shaft_px

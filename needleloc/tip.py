@@ -106,7 +106,7 @@ class TipEstimate:
         without one), and the tip (step 7).
     first_column, last_column : float
         Strip columns of the visible shaft's first and last RANSAC inliers.
-    direction : ndarray (2,) or None
+    direction : ndarray (2,)
         Unit vector (pointing down) of the axis re-fitted to the shaft's
         brightness ridge (:func:`centreline`), the ROI's long side.
     extended : bool
@@ -127,7 +127,7 @@ class TipEstimate:
     columns: tuple
     first_column: float
     last_column: float
-    direction: np.ndarray | None = None
+    direction: np.ndarray
     extended: bool = False
 
     @property
@@ -289,14 +289,14 @@ def step_tip(profile, c_first, min_seg, window=None):
     return float(a + k[j])
 
 
-def _ridge_share(img, rc, lambd, kr, strip_w, bright, c_first, c_last, c_stop):
+def _ridge_share(img, rc, lambd, kr, bright, c_first, c_last, c_stop):
     """Share of the columns ``(c_last, c_stop)`` where the shaft's brightness along the axis
     (``bright``) exceeds the band lambda / 2 - lambda above it by at least half of its median
     excess over the visible run ``[c_first, c_last]``: a shaft goes on as a ridge, a bright
     layer that crosses the ROI beyond the tip lights the band above it as much."""
     r0 = max(int(round(rc - lambd)), 0)
     r1 = max(int(round(rc - lambd / 2)), r0 + 1)
-    up = img[r0:r1, kr:strip_w - kr].mean(axis=0, dtype=np.float64)
+    up = img[r0:r1, kr:img.shape[1] - kr].mean(axis=0, dtype=np.float64)
     d = bright - up
     a0, a1, e1 = int(max(c_first, 0)), int(c_last), int(c_stop)
     if e1 <= a1 + 1 or a1 < a0:
@@ -504,10 +504,9 @@ def _estimate_tip(frame, axis, candidate_end, candidate_sigma_px, settings, *, e
     if (extend and ext_w > 0 and col_step is not None and col_step - c_last > ext_w * lambd):
         # step 8: the shaft goes on well beyond the axis's visible run (an axis a degree or
         # two off a long shaft loses its far end): extend the run to the step, start again
-        far = p_start + col_step * u
-        above = _ridge_share(strip.image, rc, lambd, kr, strip_w, bright, c_first, c_last, col_step)
-        s_far = float((far - axis.line.point) @ axis.line.direction)
-        if s_far > axis.run[1] and above >= settings.tip.extend_ridge_share:
+        s_far = float((p_start + col_step * u - axis.line.point) @ axis.line.direction)
+        if (s_far > axis.run[1] and _ridge_share(strip.image, rc, lambd, kr, bright, c_first, c_last, col_step)
+                >= settings.tip.extend_ridge_share):
             longer = replace(axis, run=(axis.run[0], s_far) + tuple(axis.run[2:]))
             again = _estimate_tip(frame, longer, candidate_end, candidate_sigma_px, settings, extend=False)
             if again is not None:
