@@ -272,6 +272,13 @@ def _gauss_kernels(sigma: float):
     return g.astype(np.float32), g1[::-1].astype(np.float32).copy(), g2.astype(np.float32)
 
 
+def _hypot(x, y):
+    """``sqrt(x^2 + y^2)`` element-wise (float32), the same bits wherever the arrays lie in memory."""
+    out = np.multiply(x, x)
+    out += y * y
+    return np.sqrt(out, out=out)
+
+
 def ridge_maps(image, valid, sigma: float, factor=(1.0, 1.0), *, k_edge: float = 1.0,
                k_along: float = 0.5, region=None) -> RidgeMaps:
     """Ridge strength and direction of a (reduced) image at one scale.
@@ -307,7 +314,12 @@ def ridge_maps(image, valid, sigma: float, factor=(1.0, 1.0), *, k_edge: float =
     half_tr *= np.float32(0.5)
     dif = cv2.subtract(ixx, iyy)
     dif *= np.float32(0.5)
-    disc = cv2.magnitude(dif, ixy)
+    # numpy, not cv2.magnitude: OpenCV's vector and scalar paths round the last bit
+    # differently, and which elements take which path depends on where its arrays lie in
+    # memory, so the same frame gave maps 1e-6 apart from call to call (and, through the
+    # direction bins and the Hough votes, scores up to 0.01 apart); numpy's element-wise
+    # multiply, add and sqrt give the same bits for the same input
+    disc = _hypot(dif, ixy)
     l1 = cv2.subtract(half_tr, disc)              # most negative curvature (across a bright line)
     l2 = cv2.add(half_tr, disc)
     s2 = np.float32(sigma * sigma)
@@ -319,7 +331,7 @@ def ridge_maps(image, valid, sigma: float, factor=(1.0, 1.0), *, k_edge: float =
     line_dir = cv2.phase(vx, vy, angleInDegrees=True)
     line_dir += np.float32(90.0)
     np.fmod(line_dir, np.float32(180.0), out=line_dir)
-    grad = cv2.magnitude(ix, iy)
+    grad = _hypot(ix, iy)
     v = np.asarray(valid, dtype=bool)
     # the speckle unit from every other pixel of the valid part (a robust spread: 1.4826 MAD)
     c = l1[::2, ::2][v[::2, ::2]]

@@ -255,3 +255,26 @@ def test_a_shaft_on_a_black_screen_ends_where_it_ends():
     assert r.found and angle_diff_deg(r.angle_deg, t.angle_deg) <= 2.0
     true_len = float(np.hypot(*(np.asarray(t.tip) - np.asarray(t.entry))))
     assert r.intermediates.hypotheses.best.length_px <= 1.3 * true_len
+
+
+def _at_offset(a, offset):
+    """A copy of ``a`` starting ``offset`` bytes into a fresh buffer (another memory alignment)."""
+    buf = np.empty(a.nbytes + 64, np.uint8)
+    out = buf[offset:offset + a.nbytes].view(a.dtype).reshape(a.shape)
+    out[...] = a
+    return out
+
+
+def test_ridge_maps_do_not_depend_on_where_the_image_lies_in_memory():
+    # OpenCV's magnitude/phase round the last bit differently on their vector and scalar paths,
+    # and which elements take which path depends on the arrays' addresses: the same frame gave
+    # maps 1e-6 apart from call to call, enough to move a score in the second decimal
+    s = synth.needle_image(angle_deg=35.0, rng=5)
+    fr = prepare(s.image, 0.06)
+    rm = ridge_bank(fr.filled, fr.region.mask, bank_factor(fr))[0]
+    ref = ridge_maps(_at_offset(rm.image, 0), rm.valid, rm.sigma)
+    for off in range(4, 64, 4):
+        m = ridge_maps(_at_offset(rm.image, off), rm.valid, rm.sigma)
+        for name in ("strength", "even", "odd", "direction_deg"):
+            assert np.array_equal(getattr(m, name), getattr(ref, name)), (name, off)
+    assert float(ref.direction_deg.min()) >= 0.0 and float(ref.direction_deg.max()) < 180.0
