@@ -35,7 +35,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -224,6 +224,34 @@ class _Run:
     def done(self) -> bool:
         return self.result is not None
 
+    def __getstate__(self):
+        """The frame context as it is handed on to the next bin's process.
+
+        :class:`needleloc.pipeline.ProcessPipeline` pickles the context between
+        bins. Without intermediates (``keep`` False) the parts that no stage
+        still to run reads stay behind: the input image once the frame is
+        prepared (the frame holds it), the ridge maps of the candidate search
+        (the later stages read only the candidates and each scale's ``sigma`` and
+        ``factor``) and the tip stage's strips, Gabor response and tip map (the
+        score reads the tip, the entry, the ROI and the refit direction). That is
+        about 1 MB of the 1.5-3.5 MB a frame carried: pickling, copying and
+        unpickling it took 2-5 ms of the cores' time per frame and bin boundary,
+        a tenth of a frame's work. Run in one process, nothing changes.
+        """
+        state = {k: getattr(self, k) for k in self.__slots__}
+        if not self.keep:
+            if self.frame is not None:
+                state["image"] = None
+            if self.hyp is not None:
+                state["hyp"] = replace(self.hyp, bank=tuple(_without_maps(rm) for rm in self.hyp.bank))
+            if self.tip is not None:
+                state["tip"] = replace(self.tip, strip=None, response=_EMPTY, binary=_EMPTY, tip_map=None)
+        return state
+
+    def __setstate__(self, state):
+        for k, v in state.items():
+            setattr(self, k, v)
+
     def _finish(self):
         stages = Stages(self.frame, self.hyp, self.gab, self.axis, self.tip) if self.keep else None
         self.result = decide(self.frame, self.hyp, self.axis, self.tip, settings=self.settings,
@@ -275,6 +303,17 @@ class _Run:
 
 
 _STAGE_METHODS = ("prepare", "candidates", "gabor", "ransac", "tip_stage", "score")
+
+
+#: Stand-in for an array that a handed-on frame context leaves behind (``_Run.__getstate__``).
+_EMPTY = np.zeros((0, 0), np.float32)
+
+
+def _without_maps(rm):
+    """``rm`` (a :class:`~needleloc.candidates.RidgeMaps`) without its arrays: scale and
+    reduction only."""
+    return replace(rm, image=_EMPTY, valid=_EMPTY.astype(bool), region=_EMPTY.astype(bool),
+                   strength=_EMPTY, even=_EMPTY, odd=_EMPTY, direction_deg=_EMPTY)
 
 
 def _check(settings, rng):

@@ -439,6 +439,47 @@ def test_stages_sequential_and_pipelined_equal_locate(kw):
     assert "candidates" not in seq[-1].stage_ms                       # a blank frame: done after "prepare"
 
 
+def test_a_context_handed_on_pickled_carries_what_the_later_stages_read():
+    # ProcessPipeline pickles the frame context between bins: the later stages must give
+    # locate's answer from what travels, and without intermediates the ridge maps, the input
+    # image and the tip stage's strips stay behind
+    import pickle
+
+    from needleloc.locate import locate
+
+    frame = _frames()[5]                                  # data/sequence frame 30
+    ref = locate(frame, 0.06)
+    assert ref.found
+    stages = localizer_stages(0.06)
+    sizes = []
+    for cut in range(1, len(stages)):
+        ctx = {"frame": frame, "index": 0}
+        for st in stages[:cut]:
+            st.fn(ctx)
+        blob = pickle.dumps(ctx)
+        sizes.append(len(blob))
+        ctx = pickle.loads(blob)
+        for st in stages[cut:]:
+            st.fn(ctx)
+        _same(ref, ctx["result"])
+    # after the candidate search: the frame (image, fill, region; 3 x 0.3 MB at most) and
+    # small things, not the 3 scales' ridge maps (~1 MB more)
+    assert sizes[1] < 1.0e6, sizes
+    # with intermediates everything travels, and arrives
+    ctx = {"frame": frame, "index": 0}
+    stages = localizer_stages(0.06, return_intermediates=True)
+    for st in stages[:2]:
+        st.fn(ctx)
+    full = pickle.dumps(ctx)
+    assert len(full) > sizes[1] + 0.5e6
+    ctx = pickle.loads(full)
+    for st in stages[2:]:
+        st.fn(ctx)
+    bank = ctx["result"].intermediates.hypotheses.bank
+    assert bank[0].strength.size > 0 and ctx["result"].intermediates.tip.response.size > 0
+    _same(ref, ctx["result"])
+
+
 # ----------------------------------------------------------------------------- bench
 def test_bench_pipeline_json(capsys):
     import json
