@@ -1,9 +1,28 @@
-"""argparse ``type=`` converters shared by the needleloc command lines."""
+"""argparse ``type=`` converters and small helpers shared by the needleloc command lines."""
 
 from __future__ import annotations
 
 import argparse
 import math
+from pathlib import Path
+
+
+def output_folder(path, what: str = "overlay folder") -> Path | None:
+    """``path`` as a folder, made with its parents; None when ``path`` is None.
+
+    Raises
+    ------
+    OSError
+        With a message naming the folder and why it cannot be made.
+    """
+    if path is None:
+        return None
+    out = Path(path)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise OSError(f"cannot create {what} {out}: {exc.strerror or exc}") from None
+    return out
 
 
 def positive_float(s: str) -> float:

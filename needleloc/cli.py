@@ -71,7 +71,7 @@ from pathlib import Path
 
 import numpy as np
 
-from needleloc._argtypes import int_at_least, positive_float
+from needleloc._argtypes import int_at_least, output_folder, positive_float
 
 from needleloc.io import ImageReadError, read_image
 from needleloc.reference import source_timings_ms
@@ -217,14 +217,11 @@ def cmd_locate(args) -> int:
         except ImageReadError as exc:
             print(f"needleloc locate: {exc}", file=sys.stderr)
             return 2
-    out_dir = None
-    if args.save_overlay is not None:
-        out_dir = Path(args.save_overlay)
-        try:
-            out_dir.mkdir(parents=True, exist_ok=True)
-        except OSError as exc:
-            print(f"needleloc locate: cannot create overlay folder {out_dir}: {exc.strerror or exc}", file=sys.stderr)
-            return 2
+    try:
+        out_dir = output_folder(args.save_overlay)
+    except OSError as exc:
+        print(f"needleloc locate: {exc}", file=sys.stderr)
+        return 2
     prog = _Progress(len(args.images), enabled=None if not args.quiet else False)
     failed = 0
     for i, name in enumerate(args.images, start=1):

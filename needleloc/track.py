@@ -149,6 +149,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from needleloc._argtypes import output_folder
 from needleloc._argtypes import positive_float as _positive_float
 from needleloc.io import ImageReadError, as_gray_u8, read_image
 from needleloc.kalman import CHI2_2DOF, KalmanTip
@@ -1394,14 +1395,11 @@ def cmd_track(args) -> int:
     if fps is None and truth is not None and truth.get("fps"):
         fps = float(truth["fps"])
     fps = 30.0 if fps is None else fps
-    out_dir = None
-    if args.save_overlay is not None:
-        out_dir = Path(args.save_overlay)
-        try:
-            out_dir.mkdir(parents=True, exist_ok=True)
-        except OSError as exc:
-            print(f"needleloc track: cannot create overlay folder {out_dir}: {exc}", file=sys.stderr)
-            return 2
+    try:
+        out_dir = output_folder(args.save_overlay)
+    except OSError as exc:
+        print(f"needleloc track: {exc}", file=sys.stderr)
+        return 2
     failed = 0
     t0 = time.perf_counter()
     recs, keep_images = [], (out_dir is not None or args.gif is not None)

@@ -30,3 +30,16 @@ def test_track_unreadable_frame_reported_and_stream_goes_on(tmp_path, capsys):
     assert rc == 1
     assert len(lines) == 1 + len(good)
     assert lines[0]["found"] is False and "error" in lines[0]
+
+
+def test_an_overlay_folder_that_cannot_be_made_is_a_clear_error(tmp_path, capsys):
+    # a file where the folder should go: both commands say so, exit 2, and run nothing
+    blocker = tmp_path / "taken"
+    blocker.write_text("a file, not a folder")
+    frame = sorted(SEQ.glob("frame_*.png"))[0] if SEQ.exists() else tmp_path / "missing.png"
+    for cmd in ("locate", "track"):
+        rc = main([cmd, str(frame), "--save-overlay", str(blocker / "sub")])
+        err = capsys.readouterr().err
+        assert rc == 2, (cmd, err)
+        assert f"needleloc {cmd}: cannot create overlay folder {blocker / 'sub'}" in err
+        assert "Traceback" not in err
