@@ -317,7 +317,7 @@ def ridge_maps(image, valid, sigma: float, factor=(1.0, 1.0), *, k_edge: float =
     # numpy, not cv2.magnitude: OpenCV's vector and scalar paths round the last bit
     # differently, and which elements take which path depends on where its arrays lie in
     # memory, so the same frame gave maps 1e-6 apart from call to call (and, through the
-    # direction bins and the Hough votes, scores up to 0.01 apart); numpy's element-wise
+    # direction bins and the Hough votes, scores up to 0.09 apart); numpy's element-wise
     # multiply, add and sqrt give the same bits for the same input
     disc = _hypot(dif, ixy)
     l1 = cv2.subtract(half_tr, disc)              # most negative curvature (across a bright line)

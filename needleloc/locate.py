@@ -233,10 +233,13 @@ class _Run:
         prepared (the frame holds it), the ridge maps of the candidate search
         (the later stages read only the candidates and each scale's ``sigma`` and
         ``factor``) and the tip stage's strips, Gabor response and tip map (the
-        score reads the tip, the entry, the ROI and the refit direction). That is
-        about 1 MB of the 1.5-3.5 MB a frame carried: pickling, copying and
-        unpickling it took 2-5 ms of the cores' time per frame and bin boundary,
-        a tenth of a frame's work. Run in one process, nothing changes.
+        score reads the tip, the entry, the ROI and the refit direction). On a
+        640 x 480 frame the context after the candidate search shrinks from 1.55
+        to 0.62 MB, after the tip stage from about 3.5 to 1.1 MB; the coarse
+        scales' maps, each under the pipeline's ``min_shared_bytes``, went through
+        its pipe rather than its shared ring. On ``data/sequence`` the pipeline's
+        interval fell from 49.5 to 31.7 ms per frame (medians of 6 alternating
+        runs). Run in one process, nothing changes.
         """
         state = {k: getattr(self, k) for k in self.__slots__}
         if not self.keep:
