@@ -266,9 +266,9 @@ def _at_offset(a, offset):
 
 
 def test_ridge_maps_do_not_depend_on_where_the_image_lies_in_memory():
-    # OpenCV's magnitude/phase round the last bit differently on their vector and scalar paths,
-    # and which elements take which path depends on the arrays' addresses: the same frame gave
-    # maps 1e-6 apart from call to call, enough to move a score in the second decimal
+    # cv2.magnitude rounds the last bit differently on its vector and scalar paths, and which
+    # elements take which path depends on the arrays' addresses: the same frame gave maps 1e-6
+    # apart from call to call, enough to move a score in the second decimal
     s = synth.needle_image(angle_deg=35.0, rng=5)
     fr = prepare(s.image, 0.06)
     rm = ridge_bank(fr.filled, fr.region.mask, bank_factor(fr))[0]
