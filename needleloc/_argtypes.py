@@ -7,8 +7,8 @@ import math
 from pathlib import Path
 
 
-def output_folder(path, what: str = "overlay folder") -> Path | None:
-    """``path`` as a folder, made with its parents; None when ``path`` is None.
+def output_folder(path) -> Path | None:
+    """``path`` (a ``--save-overlay`` folder) made with its parents; None when ``path`` is None.
 
     Raises
     ------
@@ -21,7 +21,7 @@ def output_folder(path, what: str = "overlay folder") -> Path | None:
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        raise OSError(f"cannot create {what} {out}: {exc.strerror or exc}") from None
+        raise OSError(f"cannot create overlay folder {out}: {exc.strerror or exc}") from None
     return out
 
 

@@ -149,8 +149,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from needleloc._argtypes import output_folder
-from needleloc._argtypes import positive_float as _positive_float
+from needleloc._argtypes import output_folder, positive_float as _positive_float
 from needleloc.io import ImageReadError, as_gray_u8, read_image
 from needleloc.kalman import CHI2_2DOF, KalmanTip
 
