@@ -47,10 +47,22 @@ separation measured on them) and ``data/training/features.csv`` (one row per
 candidate: frame, set, label, features), from which the fit can be redone
 without images (``--from-table``).
 
+How well it carries over: ``--cv`` holds each training set out in turn, fits
+on the others and scores the held-out set as the localizer would
+(:func:`cross_validate`). Sets are held out whole, since the hybrid frames
+share their real backgrounds and a realistic set its generator's settings.
+It is what ``L2`` = 10 rests on. Summed over the five sets that are not synthetic
+(166 needle frames, 45 without), L2 = 1 / 3 / 10 / 30 / 100 gives 141 / 143 /
+140 / 134 / 119 needles found on the needle held out, 8 / 7 / 4 / 5 / 2 found
+on another line, and 14 / 13 / 9 / 5 / 1 false detections. 10 removes four
+of the 13 false detections at 3 needles; stronger penalties lose needles
+faster than they remove false detections.
+
 Usage::
 
     .venv/bin/python data/fit_score.py              # features + fit (~1 min)
     .venv/bin/python data/fit_score.py --from-table # refit from the CSV
+    .venv/bin/python data/fit_score.py --cv         # leave one set out (seconds)
 """
 
 from __future__ import annotations
@@ -83,6 +95,7 @@ from needleloc.score import DEFAULT_MODEL_PATH, ScoreModel, hinge_basis, transfo
 
 SYNTH_FRAMES = 300
 SYNTH_SEED = 4242
+#: L2 penalty on the standardised weights; leaving one set out supports it (module docstring)
 L2 = 10.0
 #: each (transformed) feature is clipped to these quantiles of the training candidates: a
 #: value beyond them weighs as much as the quantile, so no single extreme feature (a line
@@ -228,7 +241,6 @@ def fit(rows: list[dict]):
     ridge = {f: [r for r in by[f] if r["label"] >= 0 and r["eligible"]] for f in frames_all}
     usable = [f for f in frames_all if ridge[f] and
               (not by[f][0]["has_needle"] or any(r["label"] == 1 for r in ridge[f]))]
-    missed = [f for f in frames_all if by[f][0]["has_needle"] and f not in usable]
     sel = [r for f in usable for r in ridge[f]]
     feats = tuple(f for f in FEATURE_NAMES if f not in UNUSED)
     transforms = tuple(TRANSFORMS.get(f, "raw") for f in feats)
@@ -282,34 +294,49 @@ def fit(rows: list[dict]):
     c_hinge = T @ c_ramp
     model = ScoreModel(features=feats, transforms=transforms, knots=knots, clip=clip, mean=mu, scale=sd,
                        weights=c_hinge * sd, intercept=b_raw + float(c_hinge @ mu))
-    # separation on the training frames, per set
+    per_set = separation(model, rows)
+    report = dict(converged=bool(res.success), nll=float(res.fun), n_frames=len(frames_all),
+                  n_fitted_frames=nF, n_candidates=len(sel), per_set=per_set)
+    return model, report
+
+
+def separation(model: ScoreModel, rows: list[dict]) -> dict:
+    """Per set of ``rows``: how ``model`` decides its frames, as the localizer would.
+
+    For every frame: the best eligible candidate, and ``found`` when the probability of its
+    line (:attr:`needleloc.hypotheses.Hypotheses.line_probability`) is at least 0.5. Counts
+    per set: needle frames, found on the needle (``found_right``) or on another line
+    (``found_wrong``), frames without a needle and those found all the same
+    (``false_found``), and needle frames none of whose eligible candidates is the needle
+    (``missed_by_candidates``: the candidate stage missed it).
+    """
+    by = {}
+    for r in rows:
+        by.setdefault(r["frame"], []).append(r)
     per_set = {}
-    for f in frames_all:
+    for f in sorted(by):
         rs = by[f]
         st = rs[0]["set"]
         d = per_set.setdefault(st, dict(needle=0, found_right=0, found_wrong=0, no_needle=0, false_found=0,
                                         missed_by_candidates=0))
-        if rs[0]["label"] < 0:
-            p = np.zeros(0)
-        else:
-            ok = [i for i, r in enumerate(rs) if r["eligible"]]
-            p = np.zeros(len(rs))
-            if ok:
-                p[ok] = model.probabilities([_Row(rs[i]) for i in ok])
-        i = int(np.argmax(p)) if len(p) else None
-        if i is not None:
-            # the localizer's decision: the probability of the best candidate's line
-            # (needleloc.hypotheses.Hypotheses.line_probability)
+        ok = [i for i, r in enumerate(rs) if r["label"] >= 0 and r["eligible"]]
+        p = np.zeros(len(rs))
+        if ok:
+            p[ok] = model.probabilities([_Row(rs[i]) for i in ok])
+        found, i = False, None
+        if ok:
+            i = int(np.argmax(p))
             if "x0" in rs[i]:
+                # the localizer's decision: the probability of the best candidate's line
                 hyp = Hypotheses(bank=(), candidates=tuple(_candidate(r) for r in rs), evidence=(None,) * len(rs),
                                  probabilities=p, line_tol_px=rs[i]["line_tol"])
                 p_line = hyp.line_probability
             else:                                  # rows without geometry (a table of features only)
                 p_line = float(p[i])
-        found = i is not None and p_line >= 0.5
+            found = p_line >= 0.5
         if rs[0]["has_needle"]:
             d["needle"] += 1
-            if f in missed:
+            if not any(rs[j]["label"] == 1 for j in ok):
                 d["missed_by_candidates"] += 1
             if found and rs[i]["label"] == 1:
                 d["found_right"] += 1
@@ -318,9 +345,36 @@ def fit(rows: list[dict]):
         else:
             d["no_needle"] += 1
             d["false_found"] += int(found)
-    report = dict(converged=bool(res.success), nll=float(res.fun), n_frames=len(frames_all),
-                  n_fitted_frames=nF, n_candidates=len(sel), per_set=per_set)
-    return model, report
+    return per_set
+
+
+def cross_validate(rows: list[dict]) -> dict:
+    """Leave one set out: per training set, :func:`separation` on it of the model fitted on the others.
+
+    What the score does on a kind of frame it was not fitted on -- the honest estimate
+    of how it carries over, which the separation on the training sets (``meta`` of the
+    model file) is not. Sets are held out whole: the hybrid frames share backgrounds, the
+    frames of one realistic set a generator's settings.
+    """
+    out = {}
+    for s in sorted({r["set"] for r in rows}):
+        model, _ = fit([r for r in rows if r["set"] != s])
+        out[s] = separation(model, [r for r in rows if r["set"] == s])[s]
+    return out
+
+
+def cv_table(rows: list[dict]) -> str:
+    """:func:`cross_validate` next to the fit on all sets, as a Markdown table."""
+    held = cross_validate(rows)
+    full = separation(fit(rows)[0], rows)
+    lines = ["| set | needles | found on the needle: fitted on all / held out | found on another line "
+             "| no needle | found all the same |", "|---|---|---|---|---|---|"]
+    for s in sorted(held):
+        a, h = full[s], held[s]
+        lines.append(f"| {s} | {a['needle']} | {a['found_right']} / {h['found_right']} | "
+                     f"{a['found_wrong']} / {h['found_wrong']} | {a['no_needle']} | "
+                     f"{a['false_found']} / {h['false_found']} |")
+    return "\n".join(lines)
 
 
 def _ramp_matrix(knots) -> np.ndarray:
@@ -352,7 +406,14 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--from-table", action="store_true", help="refit from data/training/features.csv")
     ap.add_argument("--out", default=str(DEFAULT_MODEL_PATH), help="model JSON to write")
+    ap.add_argument("--cv", action="store_true",
+                    help="leave one training set out: print each set's separation by the model fitted on the "
+                         "others next to the one fitted on all, from the table, and write no model (a few "
+                         "seconds)")
     a = ap.parse_args(argv)
+    if a.cv:
+        print(cv_table(read_table()))
+        return 0
     if not a.from_table:
         build_table()
     # always fitted from the written table: the shipped model is exactly the fit of the shipped

@@ -17,8 +17,9 @@ Run ``python -m needleloc.mainjob --out out``. It writes, under the output folde
                   comparison, the single-frame localizer), ``tracked.gif`` (a title, then
                   every frame at full resolution: measured tip red, filtered tip green,
                   truth magenta, a caption band with the decision and the error) and
-                  ``sequences.json`` / ``sequences.txt``: data/sequence and the unseen
-                  sequences ``data/sequence_*`` scored with both measures
+                  ``sequences.json`` / ``sequences.txt``: data/sequence, the development
+                  sequences ``data/sequence_dev*`` and the unseen sequences (every
+                  other ``data/sequence_*``) scored with both measures
                   (:func:`needleloc.evaluate.evaluate_sequence`: RMS, largest error, first
                   detection, beside the targets);
 - ``bench/bench.json``  ``needleloc bench --json`` (per-stage times, the reference budget,
@@ -77,14 +78,15 @@ SOURCE = {
     "speedup": _REF["frame_sequential_ms"] / _REF["frame_bin_packed_ms"],
 }
 
-#: The evaluation sets (never fitted or tuned on), in the order of the table, and their kind
+#: The evaluation sets, in the order of the table, and their kind: never fitted or tuned on, but
+#: for the 11 frames of ``real/no-needle`` that are also backgrounds of ``hybrid/dev``
 EVAL_SETS = (("real/needle", "real"), ("real/no-needle", "real"), ("hybrid/eval", "eval"),
              ("realistic/linear_eval", "eval"), ("realistic/convex_eval", "eval"),
              ("realistic/artefacts_eval", "eval"))
 
 __all__ = ["run", "main", "run_notebooks", "copy_for_execution", "render_offline", "embed_widget_snapshots",
            "widget_snapshot_html", "install_mathjax", "write_index", "per_frame", "track_part", "write_gif", "bench_part",
-           "sequences_part", "unseen_sequences",
+           "sequences_part", "sequence_use", "unseen_sequences", "development_sequences",
            "evaluation_part", "format_evaluation", "summary_rows", "format_summary", "SOURCE", "EVAL_SETS"]
 
 
@@ -221,29 +223,57 @@ def write_gif(path: Path, records, seq, *, fps: float | None = None, errors: dic
                            title=title)
 
 
+_USE_TEXT = {"tuned": "the tracker's parameters were set on it", "development": "development sequence, looked at",
+             "unseen": "unseen, never tuned on"}
+
+
+def sequence_use(folder) -> str:
+    """What a sequence folder is for: ``"tuned"`` (``data/sequence``, the tracker's
+    parameters were set on it), ``"development"`` (``data/sequence_dev*``, looked at while
+    developing) or ``"unseen"`` (every other ``data/sequence_*``: never tuned on)."""
+    name = Path(folder).name
+    if name == "sequence":
+        return "tuned"
+    return "development" if name.startswith("sequence_dev") else "unseen"
+
+
+def _sequence_folders(data: Path, use: str) -> list[Path]:
+    return sorted(p for p in Path(data).glob("sequence_*")
+                  if (p / "truth.json").is_file() and sequence_use(p) == use)
+
+
 def unseen_sequences(data: Path = ROOT / "data") -> list[Path]:
-    """The folders ``data/sequence_*`` that hold a ``truth.json``: the unseen tracking
-    sequences (never tuned on), scored by :func:`sequences_part`."""
-    return sorted(p for p in Path(data).glob("sequence_*") if (p / "truth.json").is_file())
+    """The folders ``data/sequence_*`` that hold a ``truth.json`` and are not development
+    sequences (``sequence_dev*``): the unseen tracking sequences, never tuned on."""
+    return _sequence_folders(data, "unseen")
+
+
+def development_sequences(data: Path = ROOT / "data") -> list[Path]:
+    """The development sequences ``data/sequence_dev*`` that hold a ``truth.json``."""
+    return _sequence_folders(data, "development")
 
 
 def sequences_part(out: Path, sequences=None) -> list[dict]:
-    """Score the tracker on ``data/sequence`` and every unseen sequence, both measures.
+    """Score the tracker on ``data/sequence``, the development and the unseen sequences, both measures.
 
-    Writes ``tracking/sequences.json`` (one entry per sequence and measure:
-    :meth:`needleloc.evaluate.SequenceReport.metrics`) and
+    Writes ``tracking/sequences.json`` (one entry per sequence and measure: its ``use``,
+    :func:`sequence_use`, and :meth:`needleloc.evaluate.SequenceReport.metrics`) and
     ``tracking/sequences.txt`` (their summaries, the targets beside).
     """
     from needleloc.evaluate import evaluate_sequence
 
-    seqs = [SEQUENCE] + unseen_sequences() if sequences is None else [Path(p) for p in sequences]
+    if sequences is None:
+        seqs = [SEQUENCE] + development_sequences() + unseen_sequences()
+    else:
+        seqs = [Path(p) for p in sequences]
     rows, texts = [], []
     for d in seqs:
+        use = sequence_use(d)
+        name = str(d.relative_to(ROOT)) if d.is_relative_to(ROOT) else str(d)
         for measure in ("locate", "difference"):
             rep = evaluate_sequence(d / "truth.json", measure=measure)
-            rows.append(dict(sequence=str(d.relative_to(ROOT)) if d.is_relative_to(ROOT) else str(d),
-                             measure=measure, metrics=rep.metrics()))
-            texts.append(rep.summary())
+            rows.append(dict(sequence=name, use=use, measure=measure, metrics=rep.metrics()))
+            texts.append(f"[{name}: {_USE_TEXT[use]}]\n" + rep.summary())
     folder = Path(out) / "tracking"
     folder.mkdir(parents=True, exist_ok=True)
     (folder / "sequences.json").write_text(json.dumps(rows, indent=1) + "\n")

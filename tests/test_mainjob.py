@@ -98,6 +98,26 @@ def test_tracking_outputs(job):
     assert err["difference"]["filtered_rms_mm"] < 0.6             # README: 0.41 mm
     # the single-frame localizer misses the first needle frames, the difference measure does not
     assert err["locate"]["n_without_estimate"] > err["difference"]["n_without_estimate"] == 0
+    # every sequence scored with both measures, each labelled with what it was used for
+    seqs = json.loads((out / "tracking" / "sequences.json").read_text())
+    use = {r["sequence"]: r["use"] for r in seqs}
+    assert use["data/sequence"] == "tuned"
+    assert use["data/sequence_dev1"] == use["data/sequence_dev2"] == "development"
+    assert use["data/sequence_b"] == use["data/sequence_c"] == use["data/sequence_d"] == "unseen"
+    assert len(seqs) == 2 * len(use)
+    text = (out / "tracking" / "sequences.txt").read_text()
+    assert "[data/sequence_dev1: development sequence, looked at]" in text
+    assert "[data/sequence_b: unseen, never tuned on]" in text
+
+
+def test_development_sequences_are_not_called_unseen(tmp_path):
+    for name in ("sequence_b", "sequence_dev1", "sequence_x", "sequence_notruth"):
+        (tmp_path / name).mkdir()
+        if name != "sequence_notruth":
+            (tmp_path / name / "truth.json").write_text("{}")
+    assert [p.name for p in mainjob.unseen_sequences(tmp_path)] == ["sequence_b", "sequence_x"]
+    assert [p.name for p in mainjob.development_sequences(tmp_path)] == ["sequence_dev1"]
+    assert mainjob.sequence_use(tmp_path / "sequence") == "tuned"
 
 
 def test_gif_has_one_frame_per_sequence_frame(job):

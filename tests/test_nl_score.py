@@ -251,3 +251,34 @@ def test_the_fit_learns_a_separating_feature_and_keeps_its_direction():
     H = hinge_basis(x, ((0.2, 0.5),))
     np.testing.assert_allclose(H @ T, np.stack([np.minimum(x[:, 0], 0.2), np.clip(x[:, 0], 0.2, 0.5) - 0.2,
                                                 np.maximum(x[:, 0], 0.5) - 0.5], axis=1), atol=1e-12)
+
+
+def test_cross_validation_holds_each_set_out_of_its_own_fit():
+    # two sets whose needles are told apart by different features: fitted on both, each set is
+    # mostly separated; held out, the model fitted on the other set has learnt the wrong feature
+    # and finds few
+    fs = _fit_script()
+    rng = np.random.default_rng(1)
+    rows = []
+    for st, tell in (("a", "straightness"), ("b", "brightness")):
+        for k in range(90):
+            has = k % 3 != 0
+            lab = np.zeros(4, int)
+            if has:
+                lab[rng.integers(4)] = 1
+            for i in range(4):
+                r = dict(set=st, frame=f"{st}/{k}", has_needle=int(has), label=int(lab[i]), eligible=1)
+                for f in FEATURE_NAMES:
+                    r[f] = float(rng.uniform(0, 1))
+                r[tell] = float(rng.uniform(0.85, 1.0) if lab[i] else rng.uniform(0.3, 0.8))
+                rows.append(r)
+    full = fs.separation(fs.fit(rows)[0], rows)
+    held = fs.cross_validate(rows)
+    assert sorted(held) == ["a", "b"]
+    for st in ("a", "b"):
+        assert held[st]["needle"] == full[st]["needle"] == 60
+        # (measured: 37 and 34 fitted on both, 8 and 6 held out)
+        assert full[st]["found_right"] >= 30
+        assert held[st]["found_right"] <= 15
+    table = fs.cv_table(rows).splitlines()
+    assert len(table) == 4 and table[2].startswith(f"| a | 60 | {full['a']['found_right']} / {held['a']['found_right']} |")
