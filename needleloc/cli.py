@@ -73,7 +73,7 @@ import numpy as np
 
 from needleloc._argtypes import int_at_least, output_folder, positive_float
 
-from needleloc.io import ImageReadError, read_image
+from needleloc.io import ImageReadError, expand_inputs, read_image
 from needleloc.reference import source_timings_ms
 
 # The source's timings (C++/OpenCV, Xeon E5-2620 2 GHz; needleloc/data/thesis_reference.json,
@@ -222,10 +222,17 @@ def cmd_locate(args) -> int:
     except OSError as exc:
         print(f"needleloc locate: {exc}", file=sys.stderr)
         return 2
-    prog = _Progress(len(args.images), enabled=None if not args.quiet else False)
+    items = []                       # (file, None), or (folder, its error): a folder is its frames
+    for name in args.images:
+        try:
+            items += [(f, None) for f in expand_inputs([name])]
+        except ImageReadError as exc:
+            items.append((name, exc))
+    prog = _Progress(len(items), enabled=None if not args.quiet else False)
     failed = 0
-    for i, name in enumerate(args.images, start=1):
-        for label, img, px, err in _locate_inputs(name, args.pixel_mm):
+    for i, (name, bad) in enumerate(items, start=1):
+        entries = [(name, None, args.pixel_mm, bad)] if bad is not None else _locate_inputs(name, args.pixel_mm)
+        for label, img, px, err in entries:
             try:
                 if err is not None:
                     raise err
@@ -418,7 +425,12 @@ def cmd_bench(args) -> int:
     failed = 0
     if args.images:
         frames, source = [], "files"
-        for name in args.images:
+        try:
+            names = expand_inputs(args.images)
+        except ImageReadError as exc:
+            print(f"needleloc bench: {exc}", file=sys.stderr)
+            return 1
+        for name in names:
             try:
                 frames.append((name, read_image(name)))
             except ImageReadError as exc:
@@ -616,8 +628,9 @@ def build_parser() -> argparse.ArgumentParser:
         "Exit code 1 if any image could not be read, 0 otherwise.",
     )
     lp.add_argument("images", nargs="+", metavar="IMAGE",
-                    help="image files (PNG, JPEG, ...; converted to 8-bit grey) or DICOM files (every "
-                    "frame; the pixel size from the header)")
+                    help="image files (PNG, JPEG, ...; converted to 8-bit grey), DICOM files (every "
+                    "frame; the pixel size from the header) or folders of them (every such file in "
+                    "it, in natural order of the names)")
     lp.add_argument("--pixel-mm", type=_positive_float, default=None, metavar="MM", help="pixel spacing in mm per px (gives tip_mm)")
     lp.add_argument("--entry", choices=["left", "right"], default=None,
                     help="hint: the needle enters at the left (going down-right) or the right (default: no hint)")
@@ -658,7 +671,7 @@ def build_parser() -> argparse.ArgumentParser:
         "cv2.medianBlur 7x7) and the ratio total/budget. "
         "Without IMAGES: data/sequence/*.png, else data/samples/*.png, else synthetic frames from needleloc.synth.",
     )
-    bp.add_argument("images", nargs="*", metavar="IMAGE", help="image files (default: samples or synthetic frames)")
+    bp.add_argument("images", nargs="*", metavar="IMAGE", help="image files or folders of them (default: data/sequence, data/samples or synthetic frames)")
     bp.add_argument("--repeat", type=_positive_int, default=3, metavar="N", help="passes over the frames (default 3)")
     bp.add_argument("--pixel-mm", type=_positive_float, default=None, metavar="MM", help="pixel spacing in mm per px")
     bp.add_argument("--json", action="store_true", help="one JSON object")

@@ -61,6 +61,7 @@ from __future__ import annotations
 
 import math
 import os
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -78,11 +79,17 @@ __all__ = [
     "read_dicom",
     "is_dicom",
     "DICOM_SUFFIXES",
+    "IMAGE_SUFFIXES",
     "US_UNITS",
+    "expand_inputs",
 ]
 
 #: File suffixes taken as DICOM (besides files with the ``DICM`` preamble marker).
 DICOM_SUFFIXES = (".dcm", ".dicom", ".dic")
+
+#: File suffixes of the images a folder given on the command line contributes (with
+#: :data:`DICOM_SUFFIXES`; :func:`expand_inputs`).
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm", ".ppm", ".webp")
 
 #: PhysicalUnitsX/YDirection codes of the Sequence of Ultrasound Regions (DICOM PS3.3 C.8.5.5.1.15).
 US_UNITS = {0: "none", 1: "percent", 2: "dB", 3: "cm", 4: "seconds", 5: "hertz", 6: "dB/seconds",
@@ -554,3 +561,37 @@ def read_dicom(path, *, need_spacing: bool = True) -> DicomFrames:
                        pixel_spacing_mm=None if dx is None else (float(dx), float(dy)),
                        spacing_source=source, spacing_error=err, frame_times_s=times, fps=fps,
                        photometric=photometric, region=region)
+
+
+def _natural_key(path: Path):
+    """Sort key: digit runs compare as numbers (``frame_2`` before ``frame_10``)."""
+    return [int(t) if t.isdigit() else t.lower() for t in re.split(r"(\d+)", path.name)]
+
+
+def expand_inputs(paths) -> list[str]:
+    """The command line's inputs with every folder replaced by the frames in it.
+
+    A folder contributes its image (:data:`IMAGE_SUFFIXES`) and DICOM
+    (:data:`DICOM_SUFFIXES`) files, not its sub-folders, in natural order of
+    their names (``frame_2`` before ``frame_10``: the order of a recording's
+    frames). Files are kept as given, in the order given, whether they exist or
+    not (reading them reports what is wrong).
+
+    Raises
+    ------
+    ImageReadError
+        A folder that holds no such file.
+    """
+    out = []
+    for p in paths:
+        q = Path(p)
+        if not q.is_dir():
+            out.append(str(p))
+            continue
+        files = sorted((f for f in q.iterdir()
+                        if f.is_file() and f.suffix.lower() in IMAGE_SUFFIXES + DICOM_SUFFIXES), key=_natural_key)
+        if not files:
+            raise ImageReadError(f"{p}: a folder without image or DICOM files "
+                                 f"({', '.join(IMAGE_SUFFIXES + DICOM_SUFFIXES)})")
+        out += [str(f) for f in files]
+    return out

@@ -1284,7 +1284,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         "frames could not be read, 0 otherwise.",
     )
     tp.add_argument("inputs", nargs="+", metavar="FRAME",
-                    help="image files in time order, one video file (" +
+                    help="image files in time order, a folder of them (natural order of the names), "
+                    "one video file (" +
                     ", ".join(VIDEO_SUFFIXES[:4]) + ", ...), or DICOM files (single or multi-frame "
                     "ultrasound: frame times and pixel spacing from the header)")
     tp.add_argument("--fps", type=_positive_float, default=None, metavar="FPS",
@@ -1341,9 +1342,9 @@ def _is_dicom(p) -> bool:
 
 def _inputs(args):
     """(frames, names, fps, pixel_mm, times_s) of the command line's inputs; raises ImageReadError."""
-    from needleloc.io import read_dicom
+    from needleloc.io import expand_inputs, read_dicom
 
-    inputs = list(args.inputs)
+    inputs = expand_inputs(args.inputs)          # a folder is its frames, in natural order
     fps, px, times = args.fps, args.pixel_mm, None
     if len(inputs) == 1 and Path(inputs[0]).suffix.lower() in VIDEO_SUFFIXES:
         frames = read_video(inputs[0])

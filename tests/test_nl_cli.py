@@ -130,6 +130,26 @@ def test_bad_file_in_batch(stand_in, images, tmp_path, capsys):
     assert code == 1 and "ERROR" in out and "junk.png" in out
 
 
+def test_a_folder_is_its_frames_in_natural_order(stand_in, tmp_path, capsys):
+    d = tmp_path / "cine"
+    d.mkdir()
+    for k in (10, 2, 1):
+        assert cv2.imwrite(str(d / f"frame_{k}.png"), _img(True, (20 + k, 30), k))
+    (d / "notes.txt").write_text("not a frame")
+    (d / "sub").mkdir()
+    assert cv2.imwrite(str(d / "sub" / "frame_0.png"), _img(True))     # sub-folders are not read
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    code, out, _ = run(["locate", str(d), str(empty), "--json"], capsys)
+    recs = [json.loads(line) for line in out.splitlines()]
+    assert [Path(r["image"]).name for r in recs[:3]] == ["frame_1.png", "frame_2.png", "frame_10.png"]
+    assert [r["tip"][0] for r in recs[:3]] == [21.0, 22.0, 30.0]
+    # a folder without frames is reported like a bad file, and the batch ends with exit 1
+    assert code == 1 and recs[3]["image"] == str(empty) and "without image or DICOM files" in recs[3]["error"]
+    code, out, err = run(["bench", str(empty), "--json"], capsys)
+    assert code == 1 and "without image or DICOM files" in err
+
+
 def test_locate_exception_becomes_error_row(monkeypatch, images, capsys):
     def boom(image, **kw):
         raise RuntimeError("kernel exploded")

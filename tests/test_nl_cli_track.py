@@ -43,3 +43,15 @@ def test_an_overlay_folder_that_cannot_be_made_is_a_clear_error(tmp_path, capsys
         assert rc == 2, (cmd, err)
         assert f"needleloc {cmd}: cannot create overlay folder {blocker / 'sub'}" in err
         assert "Traceback" not in err
+
+
+@pytest.mark.skipif(not (SEQ / "truth.json").exists(), reason="data/sequence not present")
+def test_track_takes_a_folder_of_frames(tmp_path, capsys):
+    d = tmp_path / "seq"
+    d.mkdir()
+    frames = sorted(SEQ.glob("frame_*.png"))[:4]
+    for f in frames:
+        (d / f.name).write_bytes(f.read_bytes())
+    assert main(["track", str(d), "--fps", "30", "--json"]) == 0
+    lines = [json.loads(l) for l in capsys.readouterr().out.splitlines() if l.strip()]
+    assert [Path(r["image"]).name for r in lines] == [f.name for f in frames]
