@@ -53,9 +53,9 @@ on the others and scores the held-out set as the localizer would
 share their real backgrounds and a realistic set its generator's settings.
 It is what ``L2`` = 10 rests on. Summed over the five sets that are not synthetic
 (166 needle frames, 45 without), L2 = 1 / 3 / 10 / 30 / 100 gives 141 / 143 /
-140 / 134 / 119 needles found on the needle held out, 8 / 7 / 4 / 5 / 2 found
-on another line, and 14 / 13 / 9 / 5 / 1 false detections. 10 removes four
-of the 13 false detections at 3 needles; stronger penalties lose needles
+141 / 134 / 119 needles found on the needle held out, 7 / 7 / 5 / 4 / 1 found
+on another line, and 15 / 12 / 8 / 6 / 1 false detections. 10 removes four
+of the 12 false detections at 2 needles; stronger penalties lose needles
 faster than they remove false detections.
 
 Usage::
@@ -190,22 +190,28 @@ def _candidate(r) -> LineCandidate:
                          angle_deg=r["angle_deg"], votes=0.0, gain=0.0, scale=0)
 
 
+def frame_rows(set_name, name, img, px, entry, tip) -> list[dict]:
+    """The table's rows of one frame (a row per candidate; one row with label -1 if it has none)."""
+    rows = []
+    fr = prepare(img, px)
+    hyp = find_hypotheses(fr, model=_zero_model())
+    has = entry is not None and tip is not None
+    for c, ev, why in zip(hyp.candidates, hyp.evidence, hyp.eligible):
+        lab = int(has and is_needle(c, entry, tip, img.shape))
+        rows.append(dict(set=set_name, frame=f"{set_name}/{name}", has_needle=int(has), label=lab,
+                         eligible=int(not why), **_geometry(c, hyp.line_tol_px),
+                         **{f: float("nan") if ev is None else float(getattr(ev, f)) for f in FEATURE_NAMES}))
+    if not hyp.candidates:
+        rows.append(dict(set=set_name, frame=f"{set_name}/{name}", has_needle=int(has), label=-1,
+                         eligible=0, **{k: float("nan") for k in GEOMETRY},
+                         **{f: float("nan") for f in FEATURE_NAMES}))
+    return rows
+
+
 def build_table() -> list[dict]:
     rows = []
-    zero = _zero_model()
-    for k, (set_name, name, img, px, entry, tip) in enumerate(frames()):
-        fr = prepare(img, px)
-        hyp = find_hypotheses(fr, model=zero)
-        has = entry is not None and tip is not None
-        for c, ev, why in zip(hyp.candidates, hyp.evidence, hyp.eligible):
-            lab = int(has and is_needle(c, entry, tip, img.shape))
-            rows.append(dict(set=set_name, frame=f"{set_name}/{name}", has_needle=int(has), label=lab,
-                             eligible=int(not why), **_geometry(c, hyp.line_tol_px),
-                             **{f: float("nan") if ev is None else float(getattr(ev, f)) for f in FEATURE_NAMES}))
-        if not hyp.candidates:
-            rows.append(dict(set=set_name, frame=f"{set_name}/{name}", has_needle=int(has), label=-1,
-                             eligible=0, **{k: float("nan") for k in GEOMETRY},
-                             **{f: float("nan") for f in FEATURE_NAMES}))
+    for k, fr in enumerate(frames()):
+        rows += frame_rows(*fr)
         if (k + 1) % 50 == 0:
             print(f"  {k + 1} frames", file=sys.stderr)
     TABLE.parent.mkdir(parents=True, exist_ok=True)

@@ -282,3 +282,39 @@ def test_cross_validation_holds_each_set_out_of_its_own_fit():
         assert held[st]["found_right"] <= 15
     table = fs.cv_table(rows).splitlines()
     assert len(table) == 4 and table[2].startswith(f"| a | 60 | {full['a']['found_right']} / {held['a']['found_right']} |")
+
+
+def test_the_shipped_table_is_what_the_localizer_gives_today():
+    # the table the score is fitted on must be the current candidate search's and evidence's:
+    # recompute every data/samples frame and the first synthetic scenes and compare row for row.
+    # On this machine every frame agrees to the table's 6 digits (the search is bit for bit
+    # reproducible); another CPU's vector code may move a 1-deg bin in a frame or two, so up to
+    # 3 of the 41 may differ. A table left behind by a change of the search differs in most
+    # (the one before the search became reproducible: 20 of the 33 samples).
+    fs = _fit_script()
+    table = {}
+    for r in fs.read_table():
+        table.setdefault(r["frame"], []).append(r)
+    from needleloc.evaluate import load_truth
+    ts = load_truth(fs.HERE / "samples" / "truth.json")
+    todo = [("samples", t.image, fs.read_image(t.path), t.pixel_mm if t.pixel_mm is not None else ts.pixel_mm,
+             t.entry if t.needle else None, t.tip) for t in ts]
+    rng = np.random.default_rng(fs.SYNTH_SEED)
+    for i in range(8):
+        im, has = fs.synthetic_scene(rng)
+        todo.append(("synth", f"synth_{i:03d}", im.image, 0.06, im.truth.entry if has else None, im.truth.tip))
+    assert len(todo) == 41
+
+    def same(a, b):
+        if (a["label"], a["eligible"]) != (b["label"], b["eligible"]):
+            return False
+        return all((math.isnan(a[f]) and math.isnan(b[f])) or abs(a[f] - b[f]) <= 2e-5 * max(1.0, abs(b[f]))
+                   for f in FEATURE_NAMES + fs.GEOMETRY)
+
+    differ = []
+    for args in todo:
+        new = fs.frame_rows(*args)
+        old = table[new[0]["frame"]]
+        if len(new) != len(old) or not all(same(a, b) for a, b in zip(new, old)):
+            differ.append(new[0]["frame"])
+    assert len(differ) <= 3, f"refit the score (data/fit_score.py): the table differs in {differ}"
