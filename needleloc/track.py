@@ -1440,7 +1440,7 @@ def cmd_track(args) -> int:
     if truth is not None:
         from needleloc.evaluate import score_track
 
-        rep = score_track(recs, truth, pixel_mm=px, measure=measure)
+        rep = replace(score_track(recs, truth, pixel_mm=px, measure=measure), truth_path=str(args.truth))
         if locate_fn is not None and locate_fn.fallback_reason:
             rep = replace(rep, fallback=f"from frame {locate_fn.fallback_frame} on: "
                                         f"{locate_fn.fallback_reason}")

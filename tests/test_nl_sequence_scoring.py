@@ -116,3 +116,6 @@ def test_track_truth_overlay_and_gif(seq_dir, tmp_path, capsys):
     assert cv2.imread(str(pics[3])).shape == (h, w, 3)              # full resolution
     im = Image.open(gif)
     assert im.size == (w, h) and im.n_frames == 6
+    # the human summary names the truth file it scored against
+    assert main(["track", *files, "--truth", str(d / "truth.json")]) == 0
+    assert f"Tracking evaluation of {d / 'truth.json'} (6 frames" in capsys.readouterr().out
