@@ -56,7 +56,10 @@ It is what ``L2`` = 10 rests on. Summed over the five sets that are not syntheti
 141 / 134 / 119 needles found on the needle held out, 7 / 7 / 5 / 4 / 1 found
 on another line, and 15 / 12 / 8 / 6 / 1 false detections. 10 removes four
 of the 12 false detections at 2 needles; stronger penalties lose needles
-faster than they remove false detections.
+faster than they remove false detections. The threshold 0.5 on the line's
+probability (a needle more likely than not) stands on it too: held out, 0.4 /
+0.45 / 0.5 / 0.55 find 147 / 143 / 141 / 134 needles, 8 / 5 / 5 / 3 on
+another line, with 12 / 9 / 8 / 7 false detections.
 
 Usage::
 
