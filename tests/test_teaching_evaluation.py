@@ -254,3 +254,34 @@ def test_check_07_3():
     assert not ev.check_07_3("E").ok and not ev.check_07_3(2).ok
     c = ev.check_07_3(None)
     assert not c.ok and "no answer" in c.message
+
+
+# ----------------------------------------------------------------------------- held out
+def test_held_out_table_next_to_the_fit():
+    from needleloc.score import load_model
+
+    t = ev.held_out_table()
+    meta = load_model().meta["per_set"]
+    assert sorted(t.index) == sorted(meta)
+    for s, row in t.iterrows():
+        # the fitted columns are the separation the model file recorded when it was fitted
+        assert (row["needles"], row["found (fitted)"], row["wrong line (fitted)"], row["no needle"],
+                row["false (fitted)"]) == (meta[s]["needle"], meta[s]["found_right"], meta[s]["found_wrong"],
+                                           meta[s]["no_needle"], meta[s]["false_found"])
+        assert row["found (held out)"] + row["wrong line (held out)"] <= row["needles"]
+    # what notebook 7 says of it (README: 0 of 22 fitted, 6 of 22 held out)
+    hd = t.loc["hybrid/dev"]
+    assert (hd["no needle"], hd["false (fitted)"], hd["false (held out)"]) == (22, 0, 6)
+
+
+def test_check_07_4():
+    assert ev.check_07_4(100 * 6 / 22).ok and ev.check_07_4(27.3).ok
+    c = ev.check_07_4(0)
+    assert not c.ok and "fitted on these very frames" in c.message
+    c = ev.check_07_4(6 / 22)
+    assert not c.ok and "fraction" in c.message
+    c = ev.check_07_4(6)
+    assert not c.ok and "number of frames" in c.message
+    assert not ev.check_07_4(50).ok and not ev.check_07_4("many").ok
+    c = ev.check_07_4(None)
+    assert not c.ok and "no answer" in c.message

@@ -17,7 +17,10 @@ here, so that the tests can run it without a kernel:
 * figures: :func:`error_figure`, :func:`overlay_figure`,
   :func:`tracking_figure`, :func:`stress_figure`, :func:`filter_figure`;
 * the widget :func:`make_stress_explorer` (callback :func:`render_stress`);
-* exercise checkers :func:`check_07_1`, :func:`check_07_2`, :func:`check_07_3`.
+* :func:`held_out_table` -- the needle score fitted on all its training sets
+  next to the score fitted without each one (``data/fit_score.py --cv``);
+* exercise checkers :func:`check_07_1`, :func:`check_07_2`, :func:`check_07_3`,
+  :func:`check_07_4`.
 
 The source's figures (thesis chapter VI) are in :data:`SOURCE`, read from the
 one data file that holds them (``needleloc/data/thesis_reference.json``; what
@@ -47,8 +50,8 @@ __all__ = [
     "SampleRun", "evaluate_samples", "track_sequence", "time_locate", "comparison_table",
     "worst_images", "error_figure", "overlay_figure", "tracking_figure",
     "stress_case", "stress_sweep", "describe_sweeps", "stress_figure", "stress_overlays", "render_stress",
-    "make_stress_explorer", "filter_contrast", "filter_figure",
-    "check_07_1", "check_07_2", "check_07_3",
+    "make_stress_explorer", "filter_contrast", "filter_figure", "held_out_table",
+    "check_07_1", "check_07_2", "check_07_3", "check_07_4",
 ]
 
 TRUTH = DATA / "samples" / "truth.json"
@@ -681,6 +684,55 @@ def filter_figure(image_name: str = "agar_R130_01.png"):
     return fig
 
 
+# ----------------------------------------------------------------------------- held out
+@functools.lru_cache(maxsize=1)
+def _fit_script():
+    """``data/fit_score.py``, the script that fits the needle score (a data script, not a module)."""
+    import importlib.util
+    import sys
+
+    spec = importlib.util.spec_from_file_location("fit_score", DATA / "fit_score.py")
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules.setdefault("fit_score", mod)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+@functools.lru_cache(maxsize=1)
+def _held_out():
+    fs = _fit_script()
+    rows = fs.read_table()
+    return fs.separation(fs.fit(rows)[0], rows), fs.cross_validate(rows)
+
+
+def held_out_table():
+    """The needle score on each of its training sets: fitted on all of them, and held out.
+
+    ``data/fit_score.py`` fits the score on ``data/training/features.csv``
+    (every line candidate of the training frames). Held out: refitted on the
+    other sets and then scored on this one (:func:`fit_score.cross_validate`,
+    what ``fit_score.py --cv`` prints). A few seconds.
+
+    Returns
+    -------
+    pandas.DataFrame
+        One row per training set: ``needles``, ``found (fitted)``, ``found (held out)``
+        (on the needle), ``wrong line (fitted)``, ``wrong line (held out)``, ``no needle``,
+        ``false (fitted)``, ``false (held out)`` (frames without a needle found all the same).
+    """
+    import pandas as pd
+
+    full, held = _held_out()
+    rows = []
+    for s in sorted(held):
+        a, h = full[s], held[s]
+        rows.append({"set": s, "needles": a["needle"], "found (fitted)": a["found_right"],
+                     "found (held out)": h["found_right"], "wrong line (fitted)": a["found_wrong"],
+                     "wrong line (held out)": h["found_wrong"], "no needle": a["no_needle"],
+                     "false (fitted)": a["false_found"], "false (held out)": h["false_found"]})
+    return pd.DataFrame(rows).set_index("set")
+
+
 # ----------------------------------------------------------------------------- exercises
 def check_07_1(answer) -> Check:
     """Exercise 1: the localizer's own RMS tip error if the source's RMS tip error includes a 1 mm tracker.
@@ -757,3 +809,26 @@ def check_07_3(answer) -> Check:
     """Exercise 3 (multiple choice A-D): why short shafts are missed and ``measure="locate"`` starts late."""
     why_not = {k: v for k, v in _EX3.items() if k != "B"}
     return check_choice(answer, "B", why_not, _EX3["B"], name="answer_3")
+
+
+def check_07_4(answer) -> Check:
+    """Exercise 4: percent of the real frames without a needle (``hybrid/dev``) taken for one, held out."""
+    if not_answered(answer):
+        return Check(False, "no answer yet: set answer_4 to a percentage.")
+    try:
+        a = float(answer)
+    except (TypeError, ValueError):
+        return Check(False, f"the answer should be a number (percent), got {answer!r}.")
+    full, held = _held_out()
+    n = held["hybrid/dev"]["no_needle"]
+    k_held, k_fit = held["hybrid/dev"]["false_found"], full["hybrid/dev"]["false_found"]
+    expected = 100.0 * k_held / n
+    if abs(a - expected / 100.0) < 0.005 and expected > 1:
+        return Check(False, f"{a:g} is a fraction: give it in percent.")
+    if abs(a - 100.0 * k_fit / n) < 0.5 and k_fit != k_held:
+        return Check(False, f"{a:g} % is the rate of the score fitted on these very frames: that is what "
+                            "it learnt, not what it does on frames it has not seen. Take the held-out column.")
+    if abs(a - k_held) < 1e-9 and k_held != expected:
+        return Check(False, f"{a:g} is the number of frames; divide by the {n} frames without a needle.")
+    return check_number(a, expected, abs_tol=0.5, what="the held-out false-detection rate on real frames",
+                        unit="%", hint="Rate = false (held out) / no needle x 100, in the hybrid/dev row.")
