@@ -87,7 +87,7 @@ EVAL_SETS = (("real/needle", "real"), ("real/no-needle", "real"), ("hybrid/eval"
 __all__ = ["run", "main", "run_notebooks", "copy_for_execution", "render_offline", "embed_widget_snapshots",
            "widget_snapshot_html", "install_mathjax", "write_index", "per_frame", "track_part", "write_gif", "bench_part",
            "sequences_part", "sequence_use", "unseen_sequences", "development_sequences",
-           "evaluation_part", "format_evaluation", "summary_rows", "format_summary", "SOURCE", "EVAL_SETS"]
+           "evaluation_part", "format_evaluation", "fitted_backgrounds", "summary_rows", "format_summary", "SOURCE", "EVAL_SETS"]
 
 
 # ----------------------------------------------------------------------------- evaluation sets
@@ -99,7 +99,9 @@ def evaluation_part(out: Path, data: Path = ROOT / "data", sets=EVAL_SETS) -> li
     ``out/evaluation/summary.txt`` (:func:`format_evaluation`). Returns one dict per set:
     ``set``, ``kind`` (``real`` or ``eval``), ``metrics`` (``EvaluationReport.metrics()``)
     and ``n_within_tip`` (needle frames with the axis within 5 deg and the tip within
-    1.5 mm: the real frames' target).
+    1.5 mm: the real frames' target); for a set holding frames the score was fitted on
+    (:func:`fitted_backgrounds`), ``no_needle_fitted`` and ``no_needle_unseen``: (rejected,
+    frames) of each part.
     """
     from needleloc import demo
 
@@ -111,11 +113,28 @@ def evaluation_part(out: Path, data: Path = ROOT / "data", sets=EVAL_SETS) -> li
         report, _ = demo.run(Path(out) / "evaluation", truth, folder=name.replace("/", "_"))
         n_tip = sum(1 for r in report.rows if r.needle and r.found and r.angle_error_deg is not None
                     and r.angle_error_deg <= 5.0 and r.tip_error_mm is not None and r.tip_error_mm <= 1.5)
-        rows.append(dict(set=name, kind=kind, metrics=report.metrics(), n_within_tip=n_tip))
+        row = dict(set=name, kind=kind, metrics=report.metrics(), n_within_tip=n_tip)
+        fitted = fitted_backgrounds(data)
+        empty = [r for r in report.rows if not r.needle]
+        seen = [r for r in empty if Path(r.image).stem in fitted]
+        if seen:
+            unseen = [r for r in empty if Path(r.image).stem not in fitted]
+            row["no_needle_fitted"] = (sum(not r.found for r in seen), len(seen))
+            row["no_needle_unseen"] = (sum(not r.found for r in unseen), len(unseen))
+        rows.append(row)
     text = format_evaluation(rows)
     (Path(out) / "evaluation").mkdir(parents=True, exist_ok=True)
     (Path(out) / "evaluation" / "summary.txt").write_text(text + "\n")
     return rows
+
+
+def fitted_backgrounds(data: Path = ROOT / "data") -> set:
+    """Names (stems) of the real frames the needle score was fitted on as frames without a needle:
+    the backgrounds of ``data/hybrid/dev`` (empty if that set is not made)."""
+    f = Path(data) / "hybrid" / "dev" / "truth.json"
+    if not f.is_file():
+        return set()
+    return {im["background"] for im in json.loads(f.read_text()).get("images", []) if im.get("background")}
 
 
 def format_evaluation(rows) -> str:
@@ -136,6 +155,11 @@ def format_evaluation(rows) -> str:
                      f"{_f(m.get('angle_rms_deg'), 2, ' deg') if nn else '-':>9} {tip_s if nn else '-':>10} "
                      f"{r['n_within_tip'] if nn and tip is not None else '-':>10} "
                      f"{str(m['n_rejected']) + '/' + str(m['n_no_needle']) if m['n_no_needle'] else '-':>8}")
+    for r in rows:
+        if "no_needle_fitted" in r:
+            (kf, nf), (ku, nu) = r["no_needle_fitted"], r["no_needle_unseen"]
+            lines += ["", f"{r['set']}: {nf} of its frames are backgrounds of hybrid/dev, which the score was "
+                          f"fitted on ({kf}/{nf} rejected); of the {nu} unseen ones {ku}/{nu} are rejected."]
     lines += ["", "Targets (issue 10): evaluation sets >= 95 % found, >= 90 % within 5 deg, median tip <= 1 mm, "
               "RMS angle <= 1 deg, every no-needle frame rejected; real frames: every axis within 5 deg and "
               "tip within 1.5 mm, at most 1 of the 22 no-needle frames found. Hybrid sets have no pixel "
@@ -674,7 +698,8 @@ def write_index(out: Path, res: dict) -> Path:
          f"<p>{link(out / 'needle' / 'summary.txt')}, {link(out / 'needle' / 'results.csv')}. "
          "Overlays: axis green, ROI amber, tip red, truth magenta.</p>",
          _gallery(out, out / "needle" / "overlays"),
-         '<h2 id="evaluation">Evaluation sets (never fitted or tuned on)</h2>',
+         '<h2 id="evaluation">Evaluation sets (never tuned on; half of real/no-needle are backgrounds '
+         'the score was fitted on, see the summary)</h2>',
          f"<p>{link(out / 'evaluation' / 'summary.txt')}</p>"]
     for name, _ in EVAL_SETS:
         d = out / "evaluation" / name.replace("/", "_")
@@ -866,7 +891,8 @@ def run(out: Path, *, skip_notebooks: bool = False, skip_bench: bool = False, be
     rows = summary_rows(res["report"], res["tracking"], res["bench"])
     text = format_summary(rows, bench=res["bench"], parts=shown)
     if res["evaluation"]:
-        text += "\n\nEvaluation sets (never fitted or tuned on):\n" + format_evaluation(res["evaluation"])
+        text += ("\n\nEvaluation sets (never tuned on; frames the score was fitted on are said below the "
+                 "table):\n" + format_evaluation(res["evaluation"]))
     (out / "summary.txt").write_text(text + "\n")
     (out / "summary.json").write_text(json.dumps(
         {"rows": [dict(metric=a, toolkit=b, source=c) for a, b, c in rows],

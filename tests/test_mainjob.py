@@ -234,3 +234,28 @@ def test_run_notebooks_renders_and_reports_failures(tmp_path):
         for c in nbformat.read(f, as_version=4).cells:
             if c.cell_type == "code":
                 assert not c.outputs and c.execution_count is None
+
+
+def test_evaluation_says_which_real_frames_were_fitted_on(job):
+    out, res = job
+    rows = {r["set"]: r for r in res["evaluation"]} if isinstance(res.get("evaluation"), list) else None
+    text = (out / "evaluation" / "summary.txt").read_text()
+    if not (ROOT / "data" / "hybrid" / "dev" / "truth.json").exists():
+        pytest.skip("data/hybrid not made")
+    # 11 of the 22 real frames without a needle are hybrid/dev backgrounds (data/generate_hybrid.py)
+    assert "real/no-needle: 11 of its frames are backgrounds of hybrid/dev" in text
+    assert "of the 11 unseen ones" in text
+    if rows is not None:
+        (kf, nf), (ku, nu) = rows["real/no-needle"]["no_needle_fitted"], rows["real/no-needle"]["no_needle_unseen"]
+        assert (nf, nu) == (11, 11) and kf + ku == rows["real/no-needle"]["metrics"]["n_rejected"]
+
+
+def test_fitted_backgrounds(tmp_path):
+    assert mainjob.fitted_backgrounds(tmp_path) == set()
+    d = tmp_path / "hybrid" / "dev"
+    d.mkdir(parents=True)
+    (d / "truth.json").write_text(json.dumps({"images": [
+        {"image": "../../real/no-needle/a.png", "needle": False, "background": "a"},
+        {"image": "a_n0.png", "needle": True, "background": "a"},
+        {"image": "b_n0.png", "needle": True, "background": "b"}, {"image": "c.png", "needle": False}]}))
+    assert mainjob.fitted_backgrounds(tmp_path) == {"a", "b"}
