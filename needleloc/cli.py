@@ -282,6 +282,11 @@ def _locate_inputs(name, pixel_mm):
 def cmd_evaluate(args) -> int:
     from needleloc.evaluate import TruthFileError, evaluate, evaluate_sequence, is_sequence_truth, load_truth
 
+    if Path(args.truth).is_dir():                # a set's folder: its truth.json
+        if not (Path(args.truth) / "truth.json").is_file():
+            print(f"needleloc evaluate: {args.truth}: a folder without a truth.json", file=sys.stderr)
+            return 2
+        args.truth = str(Path(args.truth) / "truth.json")
     if is_sequence_truth(args.truth):
         n = len(json.loads(Path(args.truth).read_text())["frames"])
         prog = _Progress(n, enabled=None if not args.quiet else False)
@@ -654,7 +659,8 @@ def build_parser() -> argparse.ArgumentParser:
         "file (a 'frames' list, data/sequence/truth.json) is tracked instead (needleloc track) and "
         "scored: per-frame error, RMS and largest error from the first detection on, first detection.",
     )
-    ep.add_argument("truth", metavar="TRUTH.json", help="ground-truth file (image paths relative to its folder)")
+    ep.add_argument("truth", metavar="TRUTH.json", help="ground-truth file (image paths relative to its folder), "
+                    "or a set's folder holding one (truth.json)")
     ep.add_argument("--pixel-mm", type=_positive_float, default=None, metavar="MM", help="mm per px (default: the file's pixel_mm)")
     ep.add_argument("--json", action="store_true", help="one JSON object with the summary and the per-image rows")
     ep.add_argument("--measure", choices=["locate", "difference"], default="locate",

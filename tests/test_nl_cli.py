@@ -289,6 +289,15 @@ def test_evaluate_human_and_pixel_mm(stand_in, truth_file, capsys):
     assert f"{source_figures()['angle_rms_deg']} deg on {source_figures()['angle_n_images']} images" in out
 
 
+def test_evaluate_takes_the_sets_folder(stand_in, truth_file, tmp_path, capsys):
+    code, out, _ = run(["evaluate", str(truth_file.parent), "--json"], capsys)
+    assert code == 0 and json.loads(out)["truth"] == str(truth_file)
+    empty = tmp_path / "no_truth"
+    empty.mkdir()
+    code, out, err = run(["evaluate", str(empty)], capsys)
+    assert code == 2 and "a folder without a truth.json" in err and out == ""
+
+
 def test_evaluate_bad_truth_file_exit_2(tmp_path, capsys):
     p = tmp_path / "t.json"
     p.write_text("{")
