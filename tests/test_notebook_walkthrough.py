@@ -84,6 +84,23 @@ def test_walkthrough_04_by_default_gives_what_locate_gives(default04):
     assert ns["err"]["tip_error_mm"] == pytest.approx(np.hypot(*(ref.tip - [250.0, 300.0])) * 0.06)
 
 
+def test_walkthrough_04_real_frames_against_the_hand_annotation(default04):
+    # section 4.12: the annotation (data/real/needle/truth.json) is the reference
+    ns = default04
+    t40, r40, t63 = ns["t40"], ns["res40"], ns["t63"]
+    assert ns["frame40"].region.mask.mean() < 0.6                # the burnt-in text and rulers are outside
+    d = abs((r40.angle_deg - t40.angle_deg + 90.0) % 180.0 - 90.0)
+    assert r40.found and d <= 5.0
+    assert np.hypot(*(r40.tip - t40.tip)) * t40.pixel_mm <= 1.5
+    # frame 63 (what the markdown says): the needle's line is the most probable candidate, below 0.5
+    assert not ns["res63"].found
+    best = ns["hyp63"].best
+    assert abs((best.angle_deg - t63.angle_deg + 90.0) % 180.0 - 90.0) <= 5.0
+    assert 0.0 < ns["hyp63"].best_probability < 0.5
+    ev = ns["hyp63"].evidence[ns["hyp63"].best_index]
+    assert ev.symmetry < 0.68                                    # "about 0.6, where the training needles have 0.68"
+
+
 @pytest.mark.parametrize("edit", [
     (r'^THRESHOLD = "tuned"', 'THRESHOLD = "otsu"'),
     (r"^WAVELENGTH_PX = None", "WAVELENGTH_PX = 12.0"),
