@@ -330,10 +330,9 @@ def separation(model: ScoreModel, rows: list[dict]) -> dict:
                                         missed_by_candidates=0))
         ok = [i for i, r in enumerate(rs) if r["label"] >= 0 and r["eligible"]]
         p = np.zeros(len(rs))
-        if ok:
-            p[ok] = model.probabilities([_Row(rs[i]) for i in ok])
         found, i = False, None
         if ok:
+            p[ok] = model.probabilities([_Row(rs[i]) for i in ok])
             i = int(np.argmax(p))
             if "x0" in rs[i]:
                 # the localizer's decision: the probability of the best candidate's line
@@ -372,10 +371,14 @@ def cross_validate(rows: list[dict]) -> dict:
     return out
 
 
+def fitted_and_held_out(rows: list[dict]) -> tuple[dict, dict]:
+    """(:func:`separation` of the model fitted on all sets, :func:`cross_validate`), per set."""
+    return separation(fit(rows)[0], rows), cross_validate(rows)
+
+
 def cv_table(rows: list[dict]) -> str:
-    """:func:`cross_validate` next to the fit on all sets, as a Markdown table."""
-    held = cross_validate(rows)
-    full = separation(fit(rows)[0], rows)
+    """:func:`fitted_and_held_out` as a Markdown table."""
+    full, held = fitted_and_held_out(rows)
     lines = ["| set | needles | found on the needle: fitted on all / held out | found on another line "
              "| no needle | found all the same |", "|---|---|---|---|---|---|"]
     for s in sorted(held):

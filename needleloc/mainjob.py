@@ -106,6 +106,7 @@ def evaluation_part(out: Path, data: Path = ROOT / "data", sets=EVAL_SETS) -> li
     from needleloc import demo
 
     rows = []
+    fitted = fitted_backgrounds(data)
     for name, kind in sets:
         truth = Path(data) / name / "truth.json"
         if not truth.exists():
@@ -114,7 +115,6 @@ def evaluation_part(out: Path, data: Path = ROOT / "data", sets=EVAL_SETS) -> li
         n_tip = sum(1 for r in report.rows if r.needle and r.found and r.angle_error_deg is not None
                     and r.angle_error_deg <= 5.0 and r.tip_error_mm is not None and r.tip_error_mm <= 1.5)
         row = dict(set=name, kind=kind, metrics=report.metrics(), n_within_tip=n_tip)
-        fitted = fitted_backgrounds(data)
         empty = [r for r in report.rows if not r.needle]
         seen = [r for r in empty if Path(r.image).stem in fitted]
         if seen:

@@ -43,7 +43,7 @@ import numpy as np
 
 from needleloc.reference import source_figures
 
-from coursework import DATA, Check, Explorer, check_choice, check_number, not_answered
+from coursework import DATA, Check, Explorer, as_number, check_choice, check_number, not_answered
 
 __all__ = [
     "DATA", "TRUTH", "SEQUENCE", "PIXEL_MM", "SOURCE",
@@ -701,8 +701,7 @@ def _fit_script():
 @functools.lru_cache(maxsize=1)
 def _held_out():
     fs = _fit_script()
-    rows = fs.read_table()
-    return fs.separation(fs.fit(rows)[0], rows), fs.cross_validate(rows)
+    return fs.fitted_and_held_out(fs.read_table())
 
 
 def held_out_table():
@@ -815,9 +814,8 @@ def check_07_4(answer) -> Check:
     """Exercise 4: percent of the real frames without a needle (``hybrid/dev``) taken for one, held out."""
     if not_answered(answer):
         return Check(False, "no answer yet: set answer_4 to a percentage.")
-    try:
-        a = float(answer)
-    except (TypeError, ValueError):
+    a = as_number(answer)
+    if a is None:
         return Check(False, f"the answer should be a number (percent), got {answer!r}.")
     full, held = _held_out()
     n = held["hybrid/dev"]["no_needle"]
