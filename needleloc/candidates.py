@@ -272,6 +272,19 @@ def _gauss_kernels(sigma: float):
     return g.astype(np.float32), g1[::-1].astype(np.float32).copy(), g2.astype(np.float32)
 
 
+def _mod180(a):
+    """``a`` (float32, in [0, 540)) modulo 180 in place: the bits of ``np.fmod(a, 180)``.
+
+    Subtracting 180 from a float32 of at least 180 is exact (both are multiples of
+    the larger one's unit in the last place), as ``fmod`` is, so the results are
+    equal; on a 154 x 206 map it takes 0.02 ms where ``np.fmod`` takes 0.57 (C's
+    ``fmodf``, element by element).
+    """
+    for _ in range(2):
+        cv2.subtract(a, 180.0, dst=a, mask=cv2.compare(a, 180.0, cv2.CMP_GE))
+    return a
+
+
 def _hypot(x, y):
     """``sqrt(x^2 + y^2)`` element-wise (float32), the same bits wherever the arrays lie in memory."""
     out = np.multiply(x, x)
@@ -330,7 +343,7 @@ def ridge_maps(image, valid, sigma: float, factor=(1.0, 1.0), *, k_edge: float =
     vy = np.where(big, ixy, cv2.subtract(l1, ixx))
     line_dir = cv2.phase(vx, vy, angleInDegrees=True)
     line_dir += np.float32(90.0)
-    np.fmod(line_dir, np.float32(180.0), out=line_dir)
+    _mod180(line_dir)
     grad = _hypot(ix, iy)
     v = np.asarray(valid, dtype=bool)
     # the speckle unit from every other pixel of the valid part (a robust spread: 1.4826 MAD)
@@ -452,18 +465,19 @@ class _Votes:
         ang = rm.direction_deg[ys, xs].astype(np.float64)
         qx = self.xs - (w - 1) / 2.0
         qy = self.ys - (h - 1) / 2.0
-        idx, wgt = [], []
-        for da in range(-sp, sp + 1):
-            ai = np.round(ang + da).astype(np.int64) % 180
-            th = np.radians(ai.astype(np.float64))
-            rho = -qx * np.sin(th) + qy * np.cos(th) + self.D
-            r0 = np.clip(np.floor(rho).astype(np.int64), 0, 2 * self.D - 1)
-            fr = np.clip(rho - r0, 0.0, 1.0)
-            g = wts * math.exp(-0.5 * (da / max(sp, 1)) ** 2)
-            idx += [ai * ncol + r0, ai * ncol + r0 + 1]
-            wgt += [g * (1.0 - fr), g * fr]
-        self.idx = np.stack(idx, axis=1)          # (n, 2 (2 sp + 1))
-        self.wts = np.stack(wgt, axis=1)
+        # every voter's 2 sp + 1 directions at once (n, 2 sp + 1), their sines and cosines
+        # from a table of the 180 angle bins
+        das = np.arange(-sp, sp + 1)
+        ai = np.round(ang[:, None] + das[None, :]).astype(np.int64) % 180
+        th = np.radians(np.arange(180, dtype=np.float64))
+        rho = -qx[:, None] * np.sin(th)[ai] + qy[:, None] * np.cos(th)[ai] + self.D
+        r0 = np.clip(np.floor(rho).astype(np.int64), 0, 2 * self.D - 1)
+        fr = np.clip(rho - r0, 0.0, 1.0)
+        g = wts[:, None] * np.array([math.exp(-0.5 * (da / max(sp, 1)) ** 2) for da in range(-sp, sp + 1)])
+        # per voter and direction: the two offset bins and their shares, in that order
+        i0 = ai * ncol + r0
+        self.idx = np.stack([i0, i0 + 1], axis=2).reshape(n, -1)     # (n, 2 (2 sp + 1))
+        self.wts = np.stack([g * (1.0 - fr), g * fr], axis=2).reshape(n, -1)
         self.acc = np.bincount(self.idx.ravel(), weights=self.wts.ravel(),
                                minlength=self.shape[0] * ncol).reshape(self.shape)
         if angle_ok is not None:
@@ -511,14 +525,23 @@ class _Votes:
         gone = cand[(nrm <= radius) & (s >= -radius) & (s <= L + radius)]
         if len(gone):
             self.alive[gone] = False
-            # subtract their share on the span of accumulator cells they voted in only
+            # subtract their share from the accumulator cells they voted in, and only those:
+            # summed per cell in the voters' order (a bincount over the cells' ranks; the
+            # span between the lowest and the highest cell is thousands of cells for a few
+            # dozen votes)
             idx = self.idx[gone].ravel()
-            lo, hi = int(idx.min()), int(idx.max())
-            sub = np.bincount(idx - lo, weights=self.wts[gone].ravel(), minlength=hi - lo + 1)
+            order = np.argsort(idx, kind="stable")
+            srt = idx[order]
+            first = np.empty(len(srt), bool)
+            first[0] = True
+            np.not_equal(srt[1:], srt[:-1], out=first[1:])
+            cells = srt[first]
+            rank = np.empty(len(srt), np.intp)
+            rank[order] = np.cumsum(first) - 1
             flat = self.acc.reshape(-1)
-            span = flat[lo:hi + 1]
-            span -= sub
-            np.maximum(span, 0.0, out=span)
+            left = flat[cells] - np.bincount(rank, weights=self.wts[gone].ravel(), minlength=len(cells))
+            np.maximum(left, 0.0, out=left)
+            flat[cells] = left
             if self.angle_ok is not None:
                 self.acc[~self.angle_ok] = 0.0
 

@@ -232,10 +232,13 @@ def detect_region(image, settings: RegionSettings = RegionSettings()) -> Imaging
     min_area = settings.min_area_fraction * sw * sh
     tex_frac = np.zeros(n)
     tex_mean = np.zeros(n)
+    # the labels as intp once: np.bincount would convert the int32 labels at every call
+    labels = lab.ravel().astype(np.intp)
     if n > 1:
         area = np.maximum(stats[:, cv2.CC_STAT_AREA], 1)
-        tex_frac = np.bincount(lab.ravel(), weights=textured.ravel(), minlength=n) / area
-        tex_mean = np.bincount(lab.ravel(), weights=hp_blocks.ravel(), minlength=n) / area
+        # (a count of the textured blocks: the same numbers as summing their weights of 1)
+        tex_frac = np.bincount(labels[textured.ravel()], minlength=n) / area
+        tex_mean = np.bincount(labels, weights=hp_blocks.ravel(), minlength=n) / area
     for k in range(1, n):
         area = float(stats[k, cv2.CC_STAT_AREA])
         if area < min_area:
@@ -252,7 +255,7 @@ def detect_region(image, settings: RegionSettings = RegionSettings()) -> Imaging
     # they lie close to it; screen text and panels are farther away
     near = cv2.dilate((lab == best).astype(np.uint8), np.ones((2 * settings.join_distance + 1,) * 2, np.uint8))
     # the labels present near it, ascending (a histogram: faster than np.unique's sort)
-    touching = np.flatnonzero(np.bincount(lab[near > 0], minlength=n)[1:]) + 1
+    touching = np.flatnonzero(np.bincount(labels[near.ravel() > 0], minlength=n)[1:]) + 1
     bx0 = stats[best, cv2.CC_STAT_LEFT]
     bx1 = bx0 + stats[best, cv2.CC_STAT_WIDTH]
 
@@ -285,7 +288,7 @@ def detect_region(image, settings: RegionSettings = RegionSettings()) -> Imaging
     mask = np.zeros((h, w), np.uint8)
     cv2.fillConvexPoly(mask, np.round(poly * 16).astype(np.int32), 1, lineType=cv2.LINE_8, shift=4)
     (_, _), (rw, rh), _ = cv2.minAreaRect(poly.astype(np.float32))
-    if mask.mean() < settings.min_region_fraction or min(rw, rh) < settings.min_region_width * min(h, w):
+    if cv2.countNonZero(mask) / mask.size < settings.min_region_fraction or min(rw, rh) < settings.min_region_width * min(h, w):
         # a few bright things in a black frame (a needle in a water tank): no layout to see
         return full_region((h, w))
     hull_blocks = np.zeros((sh, sw), np.uint8)
@@ -296,8 +299,11 @@ def detect_region(image, settings: RegionSettings = RegionSettings()) -> Imaging
     # just outside a real layout's image the frame is black; dark water or tissue with its
     # noise floor there means the image goes on beyond the lit part
     k = 2 * max(int(round(0.0125 * min(h, w))), 2) + 1
-    ring = (cv2.dilate(mask, np.ones((k, k), np.uint8)) > 0) & (mask == 0)
-    if ring.sum() < 0.002 * h * w or float((u8[ring] <= settings.black_level + 1).mean()) < settings.black_outside:
+    # (counted with OpenCV: the ring's share of black pixels, without boolean arrays of the frame)
+    ring = cv2.subtract(cv2.dilate(mask, np.ones((k, k), np.uint8)), mask)
+    n_ring = cv2.countNonZero(ring)
+    n_black = cv2.countNonZero(cv2.bitwise_and(ring, (u8 <= settings.black_level + 1).view(np.uint8)))
+    if n_ring < 0.002 * h * w or n_black / n_ring < settings.black_outside:
         return full_region((h, w))
     return ImagingRegion(mask=mask.astype(bool), kind="detected", polygon=poly)
 

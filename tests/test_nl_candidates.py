@@ -278,3 +278,83 @@ def test_ridge_maps_do_not_depend_on_where_the_image_lies_in_memory():
         for name in ("strength", "even", "odd", "direction_deg"):
             assert np.array_equal(getattr(m, name), getattr(ref, name)), (name, off)
     assert float(ref.direction_deg.min()) >= 0.0 and float(ref.direction_deg.max()) < 180.0
+
+
+def test_mod180_gives_the_bits_of_fmod():
+    # ridge_maps folds the line direction (phase + 90 deg, in [90, 450)) into [0, 180) by
+    # subtraction, not np.fmod (C's fmodf element by element: 30 times slower); both are exact
+    from needleloc.candidates import _mod180
+    rng = np.random.default_rng(3)
+    edges = np.array([90, 180, 360, 450], np.float32)
+    a = np.concatenate([rng.uniform(0.0, 540.0, 20000).astype(np.float32), edges,
+                        np.nextafter(edges, np.float32(0)), np.nextafter(edges, np.float32(1000)),
+                        np.float32([0.0, 1e-7, 179.99998, 539.99994])]).astype(np.float32)
+    ref = np.fmod(a, np.float32(180.0))
+    out = _mod180(a.copy().reshape(4, -1))
+    assert out.dtype == np.float32
+    assert np.array_equal(out.ravel().view(np.int32), ref.view(np.int32))
+
+
+def _votes_by_loop(rm, settings):
+    """The Hough votes of :class:`needleloc.candidates._Votes` written as one loop over the
+    directions and one bincount, and their withdrawal over the span of cells: the reference
+    that the vectorised code must match bit for bit."""
+    h, w = rm.strength.shape
+    ys, xs = np.nonzero(rm.strength >= settings.vote_level)
+    D = int(math.ceil(math.hypot(w, h) / 2.0)) + 2
+    ncol = 2 * D + 1
+    wts = rm.strength[ys, xs].astype(np.float64)
+    ang = rm.direction_deg[ys, xs].astype(np.float64)
+    qx, qy = xs - (w - 1) / 2.0, ys - (h - 1) / 2.0
+    sp = int(settings.angle_spread_deg)
+    idx, wgt = [], []
+    for da in range(-sp, sp + 1):
+        ai = np.round(ang + da).astype(np.int64) % 180
+        th = np.radians(ai.astype(np.float64))
+        rho = -qx * np.sin(th) + qy * np.cos(th) + D
+        r0 = np.clip(np.floor(rho).astype(np.int64), 0, 2 * D - 1)
+        fr = np.clip(rho - r0, 0.0, 1.0)
+        g = wts * math.exp(-0.5 * (da / max(sp, 1)) ** 2)
+        idx += [ai * ncol + r0, ai * ncol + r0 + 1]
+        wgt += [g * (1.0 - fr), g * fr]
+    idx, wgt = np.stack(idx, axis=1), np.stack(wgt, axis=1)
+    acc = np.bincount(idx.ravel(), weights=wgt.ravel(), minlength=180 * ncol).reshape(180, ncol)
+    return xs.astype(np.float64), ys.astype(np.float64), idx, wgt, acc
+
+
+def test_hough_votes_and_their_withdrawal_match_the_plain_loop():
+    from needleloc.candidates import _Votes
+    s = synth.needle_image(angle_deg=28.0, rng=11)
+    fr = prepare(s.image, 0.06)
+    settings = CandidateSettings()
+    rm = ridge_bank(fr.filled, fr.region.mask, bank_factor(fr))[0]
+    v = _Votes(rm, settings, None, None)
+    xs, ys, idx, wgt, acc = _votes_by_loop(rm, settings)
+    assert len(xs) > 500
+    assert np.array_equal(v.idx, idx) and np.array_equal(v.wts, wgt) and np.array_equal(v.acc, acc)
+    alive = np.ones(len(xs), bool)
+    radius = settings.nms_offset * rm.sigma
+    h, w = rm.strength.shape
+    # withdraw a few segments: the needle's, one across it, a short one, one on a single point
+    segs = [((5.0, 10.0), (w - 8.0, h - 12.0)), ((w - 20.0, 4.0), (15.0, h - 6.0)),
+            ((30.0, 40.0), (42.0, 47.0)), ((60.0, 50.0), (60.0, 50.0))]
+    for a, b in segs:
+        a, b = np.array(a), np.array(b)
+        v.remove_near(a, b, radius)
+        d = b - a
+        L = float(np.hypot(*d))
+        u = d / L if L > 0 else np.array([1.0, 0.0])
+        px, py = xs - a[0], ys - a[1]
+        s_ = px * u[0] + py * u[1]
+        nrm = np.abs(-px * u[1] + py * u[0])
+        gone = np.flatnonzero(alive & (nrm <= radius) & (s_ >= -radius) & (s_ <= L + radius))
+        alive[gone] = False
+        if len(gone):
+            cells = idx[gone].ravel()
+            lo, hi = int(cells.min()), int(cells.max())
+            span = acc.reshape(-1)[lo:hi + 1]
+            span -= np.bincount(cells - lo, weights=wgt[gone].ravel(), minlength=hi - lo + 1)
+            np.maximum(span, 0.0, out=span)
+        assert np.array_equal(v.alive, alive)
+        assert np.array_equal(v.acc, acc), (a, b)
+    assert (~alive).sum() > 50

@@ -217,7 +217,11 @@ def test_the_shipped_model_is_the_fit_of_the_shipped_table():
     fs = _fit_script()
     model, report = fs.fit(fs.read_table())
     m = load_model()
-    assert model.features == m.features and model.knots == m.knots
+    assert model.features == m.features
+    # the knots are quantiles of log1p'd features: another CPU's vector code may round
+    # log1p's last bit differently (seen: curvature's median knot 1 ulp apart)
+    for k_fit, k_shipped in zip(model.knots, m.knots):
+        np.testing.assert_allclose(k_fit, k_shipped, rtol=1e-12, atol=0)
     np.testing.assert_allclose(model.weights, m.weights, rtol=1e-6, atol=1e-6)
     assert model.intercept == pytest.approx(m.intercept, abs=1e-6)
     assert report["per_set"] == m.meta["per_set"]
