@@ -1257,6 +1257,9 @@ class BenchResult:
             r = self.vs_ceiling()
             out["vs_ceiling"] = float(np.median(r))
             out["vs_ceiling_per_repeat"] = r
+            # the interval is at least the largest bin, the ceiling's about the bins' sum / k:
+            # at most this share of the ceiling, whatever the hand-offs cost
+            out["bins_limit_vs_ceiling"] = float(sum(self.bin_ms) / (len(self.bin_ms) * max(self.bin_ms)))
         elif self.ceiling_error:
             out["ceiling_error"] = self.ceiling_error
         return out

@@ -513,6 +513,9 @@ def test_bench_pipeline_json(capsys):
     assert d["speedup_frame_parallel"] == pytest.approx(d["sequential_ms"] / d["frame_parallel_ms"])
     assert d["vs_ceiling_per_repeat"] == [pytest.approx(d["frame_parallel_ms"] / d["pipelined_ms"])]
     assert d["vs_ceiling"] == pytest.approx(d["vs_ceiling_per_repeat"][0])
+    b = [x["ms"] for x in d["bins"]]
+    assert d["bins_limit_vs_ceiling"] == pytest.approx(sum(b) / (len(b) * max(b)))
+    assert 0.0 < d["bins_limit_vs_ceiling"] <= 1.0
     assert len(d["histogram"]["sequential_ms"]) == 6 and len(d["histogram"]["pipelined_ms"]) == 6 - 3
     # human form
     assert cli.main(["bench", *files[:3], "--repeat", "1", "--bins", "2", "--quiet"]) == 0
