@@ -44,8 +44,8 @@
     ``speedup_frame_parallel`` (K processes on alternate whole frames: the
     machine's ceiling for K bins), ``vs_ceiling`` (pipelined throughput / the
     ceiling's, median of ``vs_ceiling_per_repeat``), ``bins_limit_vs_ceiling``
-    (the bins' sum / (K x the largest bin): the most of the ceiling that bins of
-    these stage times allow, the interval being at least the largest), the per-repeat
+    (the most of the ceiling these bins allow: their work per frame over all the
+    frames, summed / (K x the largest); ``BenchResult.bins_limit``), the per-repeat
     ``sequential_ms_per_repeat``, ``pipelined_ms_per_repeat`` and
     ``frame_parallel_ms_per_repeat``, ``ideal_speedup`` (sum of the bins /
     largest bin), ``pipelined_latency_ms``, ``bins`` (stages, ms),
@@ -521,8 +521,8 @@ def _print_pipeline(out) -> None:
         r = out["vs_ceiling_per_repeat"]
         print(f"  pipelined throughput / ceiling: {out['vs_ceiling']:.3f} (median; per repeat "
               f"{', '.join(f'{v:.3f}' for v in r)}; range {min(r):.3f}-{max(r):.3f})")
-        print(f"  the bins' own limit: {out['bins_limit_vs_ceiling']:.3f} of the ceiling (sum of the bins / "
-              f"({k} x the largest): the interval is at least the largest bin)")
+        print(f"  the bins' own limit: {out['bins_limit_vs_ceiling']:.3f} of the ceiling (the bins' work per "
+              f"frame, over all frames: their sum / ({k} x the largest))")
     print(f"  speedup (median of {len(out['speedup_per_repeat'])} repeats) {out['speedup']:.2f} vs sequential, {out['speedup_vs_threaded']:.2f} vs threaded "
           f"sequential (ideal {out['ideal_speedup']:.2f} from the bins); results identical: "
           f"{out['results_identical']}")

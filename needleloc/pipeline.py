@@ -1208,6 +1208,23 @@ class BenchResult:
         n = min(len(p), len(c))
         return [float(c[k] / p[k]) for k in range(n)]
 
+    def bins_limit(self) -> float:
+        """The most of the frame-parallel ceiling that these bins allow, whatever the hand-offs cost.
+
+        The pipeline's interval is at least its busiest bin's work per frame, the
+        ceiling's about the sum of the bins' divided by their number. Work per frame
+        is a stage's total time over *all* the frames, counting 0 where it did not
+        run (a frame without a needle ends after the candidate search: the later
+        bins wait), not the mean over the frames where it ran (``bin_ms``).
+        """
+        n = max((len(v) for v in self.stage_ms.values()), default=0)
+        if n == 0:
+            return float("nan")
+        names = list(self.stage_names)
+        load = [float(np.sum(self.stage_ms[nm])) / n for nm in names]
+        per_bin = [sum(load[i] for i in idx) for idx in self.bins]
+        return float(sum(per_bin) / (len(per_bin) * max(per_bin))) if max(per_bin) > 0 else float("nan")
+
     def to_dict(self) -> dict:
         """The JSON of ``needleloc bench``'s pipelined part (keys documented in :mod:`needleloc.cli`)."""
         def stat(v):
@@ -1257,9 +1274,7 @@ class BenchResult:
             r = self.vs_ceiling()
             out["vs_ceiling"] = float(np.median(r))
             out["vs_ceiling_per_repeat"] = r
-            # the interval is at least the largest bin, the ceiling's about the bins' sum / k:
-            # at most this share of the ceiling, whatever the hand-offs cost
-            out["bins_limit_vs_ceiling"] = float(sum(self.bin_ms) / (len(self.bin_ms) * max(self.bin_ms)))
+            out["bins_limit_vs_ceiling"] = self.bins_limit()
         elif self.ceiling_error:
             out["ceiling_error"] = self.ceiling_error
         return out

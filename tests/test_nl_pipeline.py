@@ -513,8 +513,6 @@ def test_bench_pipeline_json(capsys):
     assert d["speedup_frame_parallel"] == pytest.approx(d["sequential_ms"] / d["frame_parallel_ms"])
     assert d["vs_ceiling_per_repeat"] == [pytest.approx(d["frame_parallel_ms"] / d["pipelined_ms"])]
     assert d["vs_ceiling"] == pytest.approx(d["vs_ceiling_per_repeat"][0])
-    b = [x["ms"] for x in d["bins"]]
-    assert d["bins_limit_vs_ceiling"] == pytest.approx(sum(b) / (len(b) * max(b)))
     assert 0.0 < d["bins_limit_vs_ceiling"] <= 1.0
     assert len(d["histogram"]["sequential_ms"]) == 6 and len(d["histogram"]["pipelined_ms"]) == 6 - 3
     # human form
@@ -527,3 +525,18 @@ def test_bench_pipeline_json(capsys):
                      "--backend", "thread"]) == 0
     d = json.loads(capsys.readouterr().out)
     assert d["backend"] == "thread" and "pipelined_threads_ms" not in d and d["results_identical"]
+
+
+def test_bins_limit_counts_the_work_per_frame_over_all_frames():
+    # 4 frames; stage "c" ran on 2 of them only (the others ended before it): per frame it
+    # costs 5 ms, not the 10 of its mean where it ran
+    from needleloc.pipeline import BenchResult
+    r = BenchResult(stage_names=("a", "b", "c"), stage_ms={"a": [4.0] * 4, "b": [6.0] * 4, "c": [10.0, 10.0]},
+                    bins=[[0], [1, 2]], bin_ms=[4.0, 16.0], runs={}, ceiling_ms=[], ceiling_error=None,
+                    identical=True, backend="process", cores=2, threads_default=1)
+    # bins of 4 and 6 + 5 = 11 ms per frame: (4 + 11) / (2 x 11)
+    assert r.bins_limit() == pytest.approx(15.0 / 22.0)
+    r2 = BenchResult(stage_names=("a", "b"), stage_ms={"a": [5.0] * 3, "b": [5.0] * 3}, bins=[[0], [1]],
+                     bin_ms=[5.0, 5.0], runs={}, ceiling_ms=[], ceiling_error=None, identical=True,
+                     backend="process", cores=2, threads_default=1)
+    assert r2.bins_limit() == pytest.approx(1.0)
