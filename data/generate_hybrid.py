@@ -27,7 +27,8 @@ recordings as the other group's (the real sources hold few scenes), so
 
 Usage: ``make hybrid`` (``make test`` and ``make demo`` run it first), or
 ``.venv/bin/python data/generate_hybrid.py`` (rewrites both sets). The sets
-are not kept in git: they are made again, identically, in a few seconds.
+are not kept in git: they are made again, identically on one machine, in a few seconds (on
+another CPU, numpy's vector exp/log may round the last bit differently; see the README).
 """
 
 from __future__ import annotations
