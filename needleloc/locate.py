@@ -236,8 +236,8 @@ class _Run:
         score reads the tip, the entry, the ROI and the refit direction). On a
         640 x 480 frame the context after the candidate search shrinks from 1.55
         to 0.62 MB, after the tip stage from about 3.5 to 1.1 MB; the coarse
-        scales' maps, each under the pipeline's ``min_shared_bytes``, went through
-        its pipe rather than its shared ring. On ``data/sequence`` the pipeline's
+        scales' maps, each under the pipeline's ``min_shared_bytes`` (64 kB then),
+        went through its pipe rather than its shared ring. On ``data/sequence`` the pipeline's
         interval fell from 49.5 to 31.7 ms per frame (medians of 6 alternating
         runs). Run in one process, nothing changes.
         """

@@ -730,7 +730,12 @@ class ProcessPipeline(_Runner):
         (correct, slower). The memory is reserved, not used, until touched.
     min_shared_bytes : int
         Arrays at least this large go through shared memory; smaller ones and
-        all other values are pickled.
+        all other values are pickled, through a pipe. The default (4 kB) keeps
+        that message small: a message beyond the pipe's buffer (64 kB on
+        Linux) makes the sending bin wait until the receiving one reads it,
+        which couples the two bins. With 64 kB, an experimental split of the
+        localizer's candidate stage sent 297 kB of maps that way and reached
+        0.65 of the frame-parallel ceiling; with 4 kB, 0.85-0.87.
     result_keys : iterable of str or None
         Keys of the frame context sent back to the caller (``None``: all).
         The localizer needs only ``("result",)``; sending the intermediate
@@ -762,7 +767,7 @@ class ProcessPipeline(_Runner):
 
     def __init__(self, stages, bins, queue_size: int = 2, *,
                  worker_init: Callable[[], None] | None = None, poll_s: float = 0.05,
-                 slot_mb: float = 16.0, min_shared_bytes: int = 65536, result_keys=None,
+                 slot_mb: float = 16.0, min_shared_bytes: int = 4096, result_keys=None,
                  opencv_threads: int | None = 1, stall_timeout_s: float | None = 120.0,
                  on_error: str = "raise"):
         from needleloc import _procpipe

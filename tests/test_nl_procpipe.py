@@ -492,3 +492,26 @@ def test_frame_parallel_stage_error_is_reported():
     assert "nope" in str(ei.value) and "bad_fp" in str(ei.value)
     assert _no_children()
     assert list(run_sequential([0], [Stage("b", bad_fp)], on_error="record"))[0].error_stage == "b"
+
+
+def test_mid_size_arrays_go_through_the_ring_and_keep_the_pipe_message_small():
+    # a message beyond the pipe's buffer (64 kB on Linux) makes the sending bin wait until the
+    # receiver reads it: with the default min_shared_bytes, 20 arrays of 16 kB (320 kB, as the
+    # coarse scales' ridge maps) must leave only a few kB for the pipe
+    import inspect
+    import io
+
+    default = inspect.signature(ProcessPipeline.__init__).parameters["min_shared_bytes"].default
+    assert default <= 16 * 1024
+    rng = np.random.default_rng(0)
+    ctx = {"maps": [rng.normal(size=(64, 64)).astype(np.float32) for _ in range(20)], "n": 3}
+    slot = np.zeros(2 * 2**20, np.uint8)
+    f = io.BytesIO()
+    _procpipe._SlotPickler(f, slot, default).dump(ctx)
+    assert len(f.getvalue()) < 8 * 1024
+    back = _procpipe._SlotUnpickler(io.BytesIO(f.getvalue()), slot, False).load()
+    assert back["n"] == 3 and all(np.array_equal(a, b) for a, b in zip(back["maps"], ctx["maps"]))
+    # with the former 64 kB threshold the same context went through the pipe whole
+    f64 = io.BytesIO()
+    _procpipe._SlotPickler(f64, slot, 65536).dump(ctx)
+    assert len(f64.getvalue()) > 300 * 1024
