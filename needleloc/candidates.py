@@ -529,15 +529,7 @@ class _Votes:
             # summed per cell in the voters' order (a bincount over the cells' ranks; the
             # span between the lowest and the highest cell is thousands of cells for a few
             # dozen votes)
-            idx = self.idx[gone].ravel()
-            order = np.argsort(idx, kind="stable")
-            srt = idx[order]
-            first = np.empty(len(srt), bool)
-            first[0] = True
-            np.not_equal(srt[1:], srt[:-1], out=first[1:])
-            cells = srt[first]
-            rank = np.empty(len(srt), np.intp)
-            rank[order] = np.cumsum(first) - 1
+            cells, rank = np.unique(self.idx[gone].ravel(), return_inverse=True)
             flat = self.acc.reshape(-1)
             left = flat[cells] - np.bincount(rank, weights=self.wts[gone].ravel(), minlength=len(cells))
             np.maximum(left, 0.0, out=left)

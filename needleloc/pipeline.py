@@ -1225,9 +1225,7 @@ class BenchResult:
         n = max((len(v) for v in self.stage_ms.values()), default=0)
         if n == 0:
             return float("nan")
-        names = list(self.stage_names)
-        load = [float(np.sum(self.stage_ms[nm])) / n for nm in names]
-        per_bin = [sum(load[i] for i in idx) for idx in self.bins]
+        per_bin = bin_times([float(np.sum(self.stage_ms[nm])) / n for nm in self.stage_names], self.bins)
         return float(sum(per_bin) / (len(per_bin) * max(per_bin))) if max(per_bin) > 0 else float("nan")
 
     def to_dict(self) -> dict:
